@@ -1,0 +1,5 @@
+import sys
+
+from frustal.cli import main
+
+sys.exit(main())
