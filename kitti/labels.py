@@ -78,8 +78,9 @@ class Labels:
     @staticmethod
     def empty() -> Labels:
         z = np.zeros(0)
-        return Labels(np.zeros(0, dtype=object), z, z, z, np.zeros((0, 4)), np.zeros((0, 3)),
-                      np.zeros((0, 3)), z)
+        return Labels(
+            np.zeros(0, dtype=object), z, z, z, np.zeros((0, 4)), np.zeros((0, 3)), np.zeros((0, 3)), z
+        )
 
     @property
     def paper_classes(self) -> np.ndarray:
@@ -151,14 +152,26 @@ def _float(path: Path, lineno: int, field_name: str, text: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise KittiFormatError(
-            path, f"field {field_name!r} is not a number ({text!r})", lineno
-        ) from None
+        raise KittiFormatError(path, f"field {field_name!r} is not a number ({text!r})", lineno) from None
 
 
 _FIELD_NAMES = (
-    "type", "truncated", "occluded", "alpha", "left", "top", "right", "bottom",
-    "h", "w", "l", "x", "y", "z", "rotation_y", "score",
+    "type",
+    "truncated",
+    "occluded",
+    "alpha",
+    "left",
+    "top",
+    "right",
+    "bottom",
+    "h",
+    "w",
+    "l",
+    "x",
+    "y",
+    "z",
+    "rotation_y",
+    "score",
 )
 
 
@@ -197,8 +210,18 @@ def read_labels(path: str | Path) -> Labels:
         raise KittiFormatError(path, "some lines have a score (16 fields) and others not (15)")
     if not rows:
         empty = Labels.empty()
-        return Labels(empty.type, empty.truncation, empty.occlusion, empty.alpha, empty.box2d,
-                      empty.hwl, empty.location, empty.rotation_y, None, np.array(dontcare).reshape(-1, 4))
+        return Labels(
+            empty.type,
+            empty.truncation,
+            empty.occlusion,
+            empty.alpha,
+            empty.box2d,
+            empty.hwl,
+            empty.location,
+            empty.rotation_y,
+            None,
+            np.array(dontcare).reshape(-1, 4),
+        )
     a = np.array(rows, dtype=np.float64)
     return Labels(
         type=np.array(types, dtype=object),
