@@ -1,0 +1,130 @@
+"""Inference: class probabilities (softmax, MC-dropout samples, ensemble members) and boxes.
+
+Shapes follow one contract (as in baal): probabilities are (N, C, S) float32 numpy arrays, S = number of
+stochastic samples (1 for one deterministic pass, T for MC-dropout, E for an ensemble), so every query
+function scores from one array. Boxes are the normalised t = (w/w_max, l/l_max, h/h_max, d/d_max), (N, 4).
+
+`maps` may be a float16 memmap (a store's ``maps``): it is converted to float32 batch by batch, so a
+large pool is never copied whole. MC-dropout runs the trunk (convs + pool + FC1) once per batch and the
+dropout head T times.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from detector.model import FrustumNet
+
+DEFAULT_BATCH = 512
+
+
+def _batches(maps: Any, batch_size: int):
+    n = len(maps)
+    for i in range(0, n, batch_size):
+        x = maps[i : i + batch_size]
+        if isinstance(x, torch.Tensor):
+            yield x.float()
+        else:
+            yield torch.from_numpy(np.ascontiguousarray(np.asarray(x, dtype=np.float32)))
+
+
+def _check(model: FrustumNet, maps: Any) -> None:
+    shape = tuple(maps.shape[1:])
+    cfg = model.cfg
+    if shape != (cfg.in_channels, cfg.size, cfg.size):
+        raise ValueError(
+            f"maps are {shape} per sample, the network expects ({cfg.in_channels}, {cfg.size}, {cfg.size})"
+        )
+
+
+@torch.inference_mode()
+def predict(
+    model: FrustumNet,
+    maps: Any,
+    mc_samples: int = 0,
+    batch_size: int = DEFAULT_BATCH,
+    generator_seed: int | None = None,
+) -> dict[str, np.ndarray]:
+    """One pass over `maps` (N, 2, S, S).
+
+    Returns ``probs`` (N, C) softmax of the deterministic pass (dropout off), ``boxes`` (N, 4) its t, and
+    with `mc_samples` = T > 0 also ``mc_probs`` (N, C, T) and ``mc_boxes`` (N, 4, T) from T dropout passes
+    of the head. `generator_seed` seeds torch's RNG first (reproducible MC samples).
+    """
+    _check(model, maps)
+    was_training = model.training
+    model.eval()
+    if generator_seed is not None:
+        torch.manual_seed(generator_seed)
+    probs, boxes, mcp, mcb = [], [], [], []
+    try:
+        for x in _batches(maps, batch_size):
+            f = model.trunk(x)
+            logits, box = model.head(f, mc=False)
+            probs.append(torch.softmax(logits, 1).numpy())
+            boxes.append(box.numpy())
+            if mc_samples > 0:
+                # The T head passes as one batch of T*B rows: the head is tiny, batching avoids T calls.
+                b = f.shape[0]
+                ff = f.repeat(mc_samples, 1)
+                lg, bx = model.head(ff, mc=True)
+                p = torch.softmax(lg, 1).reshape(mc_samples, b, -1).permute(1, 2, 0)
+                mcp.append(p.numpy())
+                mcb.append(bx.reshape(mc_samples, b, -1).permute(1, 2, 0).numpy())
+    finally:
+        model.train(was_training)
+    c = model.cfg.num_classes
+    out = {
+        "probs": np.concatenate(probs).astype(np.float32) if probs else np.zeros((0, c), np.float32),
+        "boxes": np.concatenate(boxes).astype(np.float32) if boxes else np.zeros((0, 4), np.float32),
+    }
+    if mc_samples > 0:
+        out["mc_probs"] = (
+            np.concatenate(mcp).astype(np.float32) if mcp else np.zeros((0, c, mc_samples), np.float32)
+        )
+        out["mc_boxes"] = (
+            np.concatenate(mcb).astype(np.float32) if mcb else np.zeros((0, 4, mc_samples), np.float32)
+        )
+    return out
+
+
+def predict_probs(
+    model: FrustumNet, maps: Any, mc_samples: int = 0, batch_size: int = DEFAULT_BATCH
+) -> np.ndarray:
+    """(N, C, S) class probabilities: S = 1 (one pass, no dropout) or S = `mc_samples` dropout passes."""
+    out = predict(model, maps, mc_samples=mc_samples, batch_size=batch_size)
+    if mc_samples > 0:
+        return out["mc_probs"]
+    return out["probs"][:, :, None]
+
+
+def predict_boxes(model: FrustumNet, maps: Any, batch_size: int = DEFAULT_BATCH) -> np.ndarray:
+    """(N, 4) normalised t of the deterministic pass (dropout off)."""
+    return predict(model, maps, batch_size=batch_size)["boxes"]
+
+
+def predict_ensemble(
+    models: Sequence[FrustumNet], maps: Any, batch_size: int = DEFAULT_BATCH
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ensemble members' probabilities (N, C, E) and boxes (N, 4, E), each member one deterministic pass."""
+    outs = [predict(m, maps, batch_size=batch_size) for m in models]
+    return (
+        np.stack([o["probs"] for o in outs], axis=2),
+        np.stack([o["boxes"] for o in outs], axis=2),
+    )
+
+
+def entropy(probs: np.ndarray) -> np.ndarray:
+    """Predictive entropy (nats) of the mean over samples: probs (N, C, S) -> (N,)."""
+    p = probs.mean(axis=2)
+    return -(p * np.log(np.clip(p, 1e-12, None))).sum(axis=1)
+
+
+def mutual_information(probs: np.ndarray) -> np.ndarray:
+    """Mutual information (nats) between class and weights: H[mean p] - mean H[p], (N, C, S) -> (N,)."""
+    h_each = -(probs * np.log(np.clip(probs, 1e-12, None))).sum(axis=1).mean(axis=1)
+    return np.clip(entropy(probs) - h_each, 0.0, None)

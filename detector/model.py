@@ -1,0 +1,144 @@
+"""The LiDAR ConvNet of Feng et al. (2019), Sec. III-B / Fig. 2.
+
+Input: the frustum sample maps, (B, 2, S, S) float32, channel 0 the depth map (depth / depth_max, 0 = no
+point), channel 1 the intensity map (reflectance in [0, 1]). Output: class logits (B, C) (softmax gives
+the paper's scores s) and the normalised box t = (w/w_max, l/l_max, h/h_max, d/d_max), (B, 4), where d is
+the Euclidean distance from the velodyne origin to the 3D box centroid (metres before normalising).
+
+Layers, as the paper lists them: four convolutional layers (32 kernels of 3x3 each, "same" padding, ReLU),
+a pooling layer, three fully connected layers of 256 hidden units (ReLU) and three dropout layers (rate
+0.5), then two linear outputs (class logits and t).
+
+How "a pooling layer" is read. The paper names one pooling layer and no stride. We read it as *one*
+pooling stage placed after conv layer `pool_after` (default 4, i.e. after all four convolutions) that
+reduces the feature map to a fixed `pool_out` x `pool_out` grid (default 8, adaptive max pooling). Why:
+
+- The first FC layer's size is 32 * G * G * 256: a plain 2x2 pooling at S=100 would leave a 50x50x32
+  map and 20.5 M weights in FC1 alone (82 MB, above the 20 MB checkpoint budget, and slow on 2 CPU
+  cores); a fixed 8x8 grid gives 2048 * 256 = 0.52 M weights at every S, so one architecture serves the
+  quick (small S) and paper (S=100) profiles and the checkpoint stays ~2.7 MB.
+- Max pooling keeps the sparse LiDAR returns (most pixels are empty, i.e. 0), where averaging would
+  dilute them with empty pixels.
+- `pool_after < 4` (e.g. 1: conv-pool-conv-conv-conv) is offered as a speed option: the later
+  convolutions then run on the G x G grid instead of S x S. The default follows Fig. 2's order.
+
+Where the dropout layers sit, and why: the three dropout layers precede FC2, FC3 and the outputs, so
+everything up to FC1 + ReLU is deterministic. ``trunk`` = convs + pool + FC1 + ReLU, ``head`` = [dropout,
+FC2, ReLU, dropout, FC3, ReLU, dropout, outputs]. MC-dropout then computes the trunk once per sample and
+samples only the (cheap) head T times: the convolutions are > 99% of the FLOPs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+POOL_KINDS = ("max", "avg")
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Architecture of `FrustumNet`.
+
+    size: input map side S (pixels). in_channels: 2 (depth, intensity). num_classes: C (5, or 6 with
+    Background). channels: kernels per conv layer. n_conv: conv layers (3x3, same padding, ReLU).
+    pool: "max" or "avg" (adaptive pooling to a `pool_out` x `pool_out` grid). pool_after: the conv layer
+    (1..n_conv) the pooling follows. fc: hidden units per FC layer. n_fc: FC layers (>= 1; the first is
+    in the trunk). dropout: rate of the n_fc dropout layers of the head. box_outputs: 4 = (w, l, h, d).
+    """
+
+    size: int = 100
+    in_channels: int = 2
+    num_classes: int = 5
+    channels: int = 32
+    n_conv: int = 4
+    pool: str = "max"
+    pool_out: int = 8
+    pool_after: int = 4
+    fc: int = 256
+    n_fc: int = 3
+    dropout: float = 0.5
+    box_outputs: int = 4
+
+    def __post_init__(self) -> None:
+        if self.pool not in POOL_KINDS:
+            raise ValueError(f"NetConfig.pool: {self.pool!r} not in {POOL_KINDS}")
+        if not 1 <= self.pool_after <= self.n_conv:
+            raise ValueError(f"NetConfig.pool_after: {self.pool_after} not in 1..{self.n_conv}")
+        if self.size < self.pool_out:
+            raise ValueError(f"NetConfig.size {self.size} is smaller than pool_out {self.pool_out}")
+        if self.n_fc < 1 or self.num_classes < 1 or self.n_conv < 1:
+            raise ValueError(f"NetConfig: n_fc, num_classes and n_conv must be >= 1 ({self})")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"NetConfig.dropout: {self.dropout} not in [0, 1)")
+
+    @property
+    def feature_dim(self) -> int:
+        """F: width of the trunk's output (FC1 units)."""
+        return self.fc
+
+
+class FrustumNet(nn.Module):
+    """The ConvNet; see the module docstring for the layer order and the trunk/head split.
+
+    `trunk(x (B,2,S,S)) -> f (B,F)`; `head(f, mc=False) -> (logits (B,C), box (B,4))`;
+    `forward(x) = head(trunk(x), mc=False)`. Dropout in the head is active when the module is in training
+    mode or when ``mc=True`` (MC-dropout at test time); never in eval mode otherwise.
+    """
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        convs = []
+        c_in = cfg.in_channels
+        for _ in range(cfg.n_conv):
+            convs.append(nn.Conv2d(c_in, cfg.channels, kernel_size=3, padding=1))
+            c_in = cfg.channels
+        self.convs = nn.ModuleList(convs)
+        self.fc1 = nn.Linear(cfg.channels * cfg.pool_out * cfg.pool_out, cfg.fc)
+        self.fcs = nn.ModuleList(nn.Linear(cfg.fc, cfg.fc) for _ in range(cfg.n_fc - 1))
+        self.cls_out = nn.Linear(cfg.fc, cfg.num_classes)
+        self.box_out = nn.Linear(cfg.fc, cfg.box_outputs)
+        self.p = cfg.dropout
+
+    def _pool(self, x: torch.Tensor) -> torch.Tensor:
+        g = self.cfg.pool_out
+        if self.cfg.pool == "max":
+            return F.adaptive_max_pool2d(x, g)
+        return F.adaptive_avg_pool2d(x, g)
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, in_channels, S, S) maps -> (B, F) features (deterministic: no dropout before here)."""
+        if x.dim() != 4 or x.shape[1] != self.cfg.in_channels:
+            raise ValueError(
+                f"FrustumNet: expected input (B, {self.cfg.in_channels}, S, S), got {tuple(x.shape)}"
+            )
+        for i, conv in enumerate(self.convs, start=1):
+            x = F.relu(conv(x))
+            if i == self.cfg.pool_after:
+                x = self._pool(x)
+        x = torch.flatten(x.contiguous(), 1)
+        return F.relu(self.fc1(x))
+
+    def head(self, f: torch.Tensor, mc: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, F) features -> (logits (B, C), t (B, 4)); dropout active if training or `mc`."""
+        active = self.training or mc
+        for fc in self.fcs:
+            f = F.relu(fc(F.dropout(f, self.p, training=active)))
+        f = F.dropout(f, self.p, training=active)
+        return self.cls_out(f), self.box_out(f)
+
+    def forward(self, x: torch.Tensor, mc: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.head(self.trunk(x), mc=mc)
+
+
+def build_model(cfg: NetConfig) -> FrustumNet:
+    """A freshly initialised `FrustumNet` (weights from torch's current RNG state)."""
+    return FrustumNet(cfg)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

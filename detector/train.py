@@ -1,0 +1,366 @@
+"""Training of the LiDAR ConvNet (one network, and deep ensembles).
+
+Loss: cross-entropy on the class + ``box_weight`` x MSE on the normalised box t = (w, l, h, d) / maxima,
+the MSE averaged over the 4 components and over the *object* samples of the batch only (never Background:
+its targets are zeros by convention and carry no geometry). MSE rather than smooth-L1 because the paper
+reports (and the active loop tracks) the MSE of t, and t lies in [0, ~1] where the two barely differ.
+Optimiser: Adam with L2 weight decay 1e-4 (the paper's "l2 regularization"), dropout 0.5 in the head.
+Early stopping: after each epoch the validation loss is computed; training stops when it has not improved
+for ``patience`` epochs and the best epoch's weights are returned.
+
+Determinism: ``seed`` seeds the initial weights and dropout (torch.manual_seed) and a separate generator
+for the data order, so the same seed, data and thread count give the same network.
+
+Data: any object with ``.maps (N,2,S,S)`` (float16 memmap is fine), ``.labels (N,)``, ``.targets (N,4)``
+and ``.background`` (int | None) — a `frustum.store.SampleStore` or a small dataclass. The maps are
+converted once per training into one contiguous float32 tensor (memmap reads per batch are slow).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from detector.model import FrustumNet, NetConfig
+
+
+class SampleData(Protocol):
+    """What training needs from a sample store (see `frustum.store.SampleStore`)."""
+
+    maps: Any  # (N, 2, S, S) float16/float32 array-like
+    labels: Any  # (N,) int
+    targets: Any  # (N, 4) float
+    background: int | None
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of one training run.
+
+    epochs: maximum epochs. batch_size: samples per step. lr: Adam learning rate. weight_decay: L2.
+    box_weight: weight of the box MSE against the cross-entropy. patience: epochs without validation
+    improvement before stopping (0 = no early stopping). min_epochs: never stop before this many.
+    num_threads: torch intra-op threads for this training (0 = leave torch's setting alone).
+    channels_last: use the channels-last memory format for the convolutions (see the benchmark).
+    eval_batch_size: batch size of the validation passes. val_max: at most this many validation samples
+    (a fixed, seed-independent prefix of a deterministic permutation; 0 = all). class_weighting: "none"
+    or "inverse" (cross-entropy weighted by inverse class frequency of the training set).
+    """
+
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    box_weight: float = 10.0
+    patience: int = 4
+    min_epochs: int = 1
+    num_threads: int = 0
+    channels_last: bool = False
+    eval_batch_size: int = 512
+    val_max: int = 0
+    class_weighting: str = "none"
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError(f"TrainConfig: epochs and batch_size must be >= 1 ({self})")
+        if self.class_weighting not in ("none", "inverse"):
+            raise ValueError(f"TrainConfig.class_weighting: {self.class_weighting!r} not in none, inverse")
+
+
+@dataclass
+class TensorData:
+    """An in-memory sample set: maps (N,2,S,S) float32, labels (N,) int64, targets (N,4) float32."""
+
+    maps: torch.Tensor
+    labels: torch.Tensor
+    targets: torch.Tensor
+    background: int | None = None
+
+    def __len__(self) -> int:
+        return int(self.labels.shape[0])
+
+
+def to_tensors(data: SampleData, limit: int = 0) -> TensorData:
+    """Copy a store (or anything `SampleData`-shaped) into float32/int64 tensors, once.
+
+    `limit` > 0 keeps only the first `limit` samples of a fixed permutation (seeded by N) so a validation
+    subset is the same in every call.
+    """
+    if isinstance(data, TensorData):
+        return data
+    n = len(data.labels)
+    idx = None
+    if 0 < limit < n:
+        idx = np.sort(np.random.default_rng(n).permutation(n)[:limit])
+    maps_np = data.maps if idx is None else data.maps[idx]
+    maps = torch.from_numpy(np.ascontiguousarray(np.asarray(maps_np, dtype=np.float32)))
+    labels_np = np.asarray(data.labels, dtype=np.int64)
+    targets_np = np.asarray(data.targets, dtype=np.float32)
+    if idx is not None:
+        labels_np, targets_np = labels_np[idx], targets_np[idx]
+    if maps.dim() != 4:
+        raise ValueError(f"sample maps must be (N, C, S, S), got {tuple(maps.shape)}")
+    if labels_np.shape != (maps.shape[0],) or targets_np.shape[0] != maps.shape[0]:
+        raise ValueError(
+            f"inconsistent sample set: maps {tuple(maps.shape)}, labels {labels_np.shape}, "
+            f"targets {targets_np.shape}"
+        )
+    bg = getattr(data, "background", None)
+    return TensorData(maps, torch.from_numpy(labels_np.copy()), torch.from_numpy(targets_np.copy()), bg)
+
+
+def object_mask(labels: torch.Tensor, background: int | None) -> torch.Tensor:
+    """(N,) bool: samples that carry a box target (every sample that is not Background)."""
+    if background is None:
+        return torch.ones_like(labels, dtype=torch.bool)
+    return labels != background
+
+
+def detection_loss(
+    logits: torch.Tensor,
+    box: torch.Tensor,
+    labels: torch.Tensor,
+    targets: torch.Tensor,
+    background: int | None,
+    box_weight: float,
+    class_weight: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(total, cross-entropy, box MSE) of one batch; the MSE over object samples only (0 if none)."""
+    ce = F.cross_entropy(logits, labels, weight=class_weight)
+    mask = object_mask(labels, background)
+    n_obj = int(mask.sum())
+    if n_obj:
+        mse = ((box[mask] - targets[mask]) ** 2).mean()
+    else:
+        mse = box.sum() * 0.0
+    return ce + box_weight * mse, ce, mse
+
+
+@torch.inference_mode()
+def _validate(model: FrustumNet, data: TensorData, cfg: TrainConfig, channels_last: bool) -> dict[str, float]:
+    model.eval()
+    n = len(data)
+    tot_ce = tot_se = 0.0
+    n_obj = correct = 0
+    for i in range(0, n, cfg.eval_batch_size):
+        x = data.maps[i : i + cfg.eval_batch_size]
+        if channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        y = data.labels[i : i + cfg.eval_batch_size]
+        t = data.targets[i : i + cfg.eval_batch_size]
+        logits, box = model(x)
+        tot_ce += float(F.cross_entropy(logits, y, reduction="sum"))
+        correct += int((logits.argmax(1) == y).sum())
+        m = object_mask(y, data.background)
+        n_obj += int(m.sum())
+        tot_se += float(((box[m] - t[m]) ** 2).mean(1).sum())
+    ce = tot_ce / max(n, 1)
+    mse = tot_se / max(n_obj, 1)
+    return {"ce": ce, "mse": mse, "loss": ce + cfg.box_weight * mse, "accuracy": correct / max(n, 1)}
+
+
+def _class_weights(labels: torch.Tensor, num_classes: int, mode: str) -> torch.Tensor | None:
+    if mode == "none":
+        return None
+    counts = torch.bincount(labels, minlength=num_classes).float()
+    w = torch.where(counts > 0, counts.sum() / (num_classes * counts.clamp(min=1)), torch.zeros(()))
+    return w
+
+
+def train_network(
+    train: SampleData,
+    val: SampleData | None,
+    net_cfg: NetConfig,
+    train_cfg: TrainConfig,
+    seed: int = 0,
+    init_state: dict[str, torch.Tensor] | None = None,
+    progress: bool = False,
+) -> tuple[FrustumNet, dict[str, Any]]:
+    """Train one `FrustumNet` on `train`, early-stopping on `val` (if given).
+
+    Returns the model (eval mode, best validation epoch's weights; the last epoch's without `val`) and a
+    history dict: ``train_loss``, ``val_loss``, ``val_accuracy``, ``val_mse`` (per epoch), ``best_epoch``,
+    ``epochs_run``, ``seconds``, ``n_train``, ``seed``, ``config``.
+    """
+    t0 = time.perf_counter()
+    old_threads = torch.get_num_threads()
+    if train_cfg.num_threads > 0:
+        torch.set_num_threads(train_cfg.num_threads)
+    try:
+        tr = to_tensors(train)
+        va = to_tensors(val, limit=train_cfg.val_max) if val is not None and len(val.labels) else None
+        if len(tr) == 0:
+            raise ValueError("train_network: the training set is empty")
+        if tr.maps.shape[1:] != (net_cfg.in_channels, net_cfg.size, net_cfg.size):
+            raise ValueError(
+                f"train_network: maps are {tuple(tr.maps.shape[1:])}, the network expects "
+                f"({net_cfg.in_channels}, {net_cfg.size}, {net_cfg.size})"
+            )
+        if int(tr.labels.max()) >= net_cfg.num_classes or int(tr.labels.min()) < 0:
+            raise ValueError(
+                f"train_network: labels span {int(tr.labels.min())}..{int(tr.labels.max())}, the network "
+                f"has {net_cfg.num_classes} classes"
+            )
+        torch.manual_seed(seed)
+        model = FrustumNet(net_cfg)
+        if init_state is not None:
+            model.load_state_dict(init_state)
+        cl = train_cfg.channels_last
+        if cl:
+            model = model.to(memory_format=torch.channels_last)
+        opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
+        cw = _class_weights(tr.labels, net_cfg.num_classes, train_cfg.class_weighting)
+        gen = torch.Generator().manual_seed(seed + 7919)  # data order, independent of the init draws
+        hist: dict[str, Any] = {"train_loss": [], "val_loss": [], "val_accuracy": [], "val_mse": []}
+        best = math.inf
+        best_state = None
+        best_epoch = -1
+        bad = 0
+        n = len(tr)
+        bs = train_cfg.batch_size
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=train_cfg.epochs, desc="train", unit="epoch")
+        epoch = 0
+        for epoch in range(1, train_cfg.epochs + 1):
+            model.train()
+            perm = torch.randperm(n, generator=gen)
+            run = 0.0
+            for i in range(0, n, bs):
+                b = perm[i : i + bs]
+                x = tr.maps[b]
+                if cl:
+                    x = x.contiguous(memory_format=torch.channels_last)
+                logits, box = model(x)
+                loss, _, _ = detection_loss(
+                    logits, box, tr.labels[b], tr.targets[b], tr.background, train_cfg.box_weight, cw
+                )
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                run += float(loss.detach()) * len(b)
+            hist["train_loss"].append(run / n)
+            if va is not None:
+                v = _validate(model, va, train_cfg, cl)
+                hist["val_loss"].append(v["loss"])
+                hist["val_accuracy"].append(v["accuracy"])
+                hist["val_mse"].append(v["mse"])
+                if v["loss"] < best - 1e-6:
+                    best, best_epoch, bad = v["loss"], epoch, 0
+                    best_state = copy.deepcopy(model.state_dict())
+                else:
+                    bad += 1
+            if bar is not None:
+                post = {"loss": f"{run / n:.4f}"}
+                if va is not None:
+                    post["val_acc"] = f"{hist['val_accuracy'][-1]:.3f}"
+                    post["val_mse"] = f"{hist['val_mse'][-1]:.5f}"
+                bar.set_postfix(post)
+                bar.update(1)
+            if (
+                va is not None
+                and train_cfg.patience > 0
+                and bad >= train_cfg.patience
+                and (epoch >= train_cfg.min_epochs)
+            ):
+                break
+        if bar is not None:
+            bar.close()
+        if best_state is not None:
+            model.load_state_dict(best_state)
+        else:
+            best_epoch = epoch
+        model = model.to(memory_format=torch.contiguous_format)
+        model.eval()
+        hist.update(
+            best_epoch=best_epoch,
+            epochs_run=epoch,
+            seconds=time.perf_counter() - t0,
+            n_train=n,
+            seed=seed,
+            config=asdict(train_cfg),
+        )
+        return model, hist
+    finally:
+        torch.set_num_threads(old_threads)
+
+
+# ----------------------------------------------------------------------------------------------- ensembles
+
+ENSEMBLE_STRATEGIES = ("auto", "sequential", "processes")
+
+
+def _member_worker(
+    tr: TensorData, va: TensorData | None, net_cfg: NetConfig, train_cfg: TrainConfig, seed: int
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    # Runs in a spawned process; one intra-op thread so that W workers use W cores without contention.
+    torch.set_num_threads(1)
+    cfg = TrainConfig(**{**asdict(train_cfg), "num_threads": 1})
+    model, hist = train_network(tr, va, net_cfg, cfg, seed=seed)
+    return {k: v.clone() for k, v in model.state_dict().items()}, hist
+
+
+def train_ensemble(
+    train: SampleData,
+    val: SampleData | None,
+    net_cfg: NetConfig,
+    train_cfg: TrainConfig,
+    members: int = 5,
+    seeds: Sequence[int] | None = None,
+    strategy: str = "auto",
+    workers: int = 0,
+    return_history: bool = False,
+) -> list[FrustumNet] | tuple[list[FrustumNet], list[dict[str, Any]]]:
+    """Train `members` networks that differ only in their seed (init weights, dropout, data order).
+
+    strategy: "sequential" (one after the other, torch's threads as set in `train_cfg`), "processes"
+    (`workers` spawned single-thread worker processes, each training whole members; the data are shared
+    through torch's shared memory, not copied), or "auto" (processes when >= 2 members and >= 2 CPU cores;
+    the faster one in `benchmarks/bench_detector.py`). seeds default to 0..members-1.
+    """
+    if strategy not in ENSEMBLE_STRATEGIES:
+        raise ValueError(f"train_ensemble: strategy {strategy!r} not in {ENSEMBLE_STRATEGIES}")
+    seeds = list(range(members)) if seeds is None else list(seeds)
+    if len(seeds) != members:
+        raise ValueError(f"train_ensemble: {members} members but {len(seeds)} seeds")
+    ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if strategy == "auto":
+        strategy = "processes" if members >= 2 and ncpu >= 2 else "sequential"
+    tr = to_tensors(train)
+    va = to_tensors(val, limit=train_cfg.val_max) if val is not None and len(val.labels) else None
+    models: list[FrustumNet] = []
+    hists: list[dict[str, Any]] = []
+    if strategy == "sequential":
+        for s in seeds:
+            m, h = train_network(tr, va, net_cfg, train_cfg, seed=s)
+            models.append(m)
+            hists.append(h)
+    else:
+        import torch.multiprocessing as tmp
+
+        nw = workers if workers > 0 else min(members, ncpu)
+        tr.maps.share_memory_()
+        if va is not None:
+            va.maps.share_memory_()
+        with ProcessPoolExecutor(max_workers=nw, mp_context=tmp.get_context("spawn")) as ex:
+            futs = [ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s) for s in seeds]
+            for f in futs:
+                state, h = f.result()
+                m = FrustumNet(net_cfg)
+                m.load_state_dict(state)
+                m.eval()
+                models.append(m)
+                hists.append(h)
+    return (models, hists) if return_history else models
