@@ -1,0 +1,99 @@
+"""Commands of the proposal stage: ``frustal propose``, ``frustal recall``, ``frustal train-proposer``.
+
+Examples::
+
+    frustal propose data/synth --proposals pretrained --split val --out runs/props_val
+    frustal recall data/synth --proposals file:runs/props_val --split val --json runs/recall.json
+    frustal recall data/synth --proposals pretrained:my_yolo/card.yaml --split val
+    frustal train-proposer data/synth --out runs/det --minutes 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+SOURCE_HELP = (
+    "proposal source: gt[:jitter=F,seed=S,min_height=H], pretrained[:CARD.yaml], file:PATH, "
+    "or a plugin's name (entry points 'frustal.proposals')"
+)
+
+
+def _progress(it, total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(it, total=total, desc=desc, disable=not sys.stderr.isatty(), leave=False)
+
+
+def configure_propose(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", type=Path, help="KITTI-layout dataset root")
+    parser.add_argument("--proposals", default="pretrained", help=SOURCE_HELP + " (default: pretrained)")
+    parser.add_argument("--split", default="all", help="ImageSets name, split file, or 'all' (default)")
+    parser.add_argument("--out", type=Path, required=True, help="folder for <frame id>.txt result files")
+    parser.add_argument("--part", default="training", help="training (default) or testing")
+
+
+def run_propose(args: argparse.Namespace) -> int:
+    """Run a source over a split and write one KITTI result file a frame (readable as file:OUT)."""
+    import kitti
+    import proposals
+    from proposals.filesource import write_result_file
+
+    ds = kitti.KittiDataset(args.data, args.part)
+    ids = ds.ids(args.split)
+    source = proposals.get_source(args.proposals)
+    args.out.mkdir(parents=True, exist_ok=True)
+    n_boxes = 0
+    for fid in _progress(ids, len(ids), "propose"):
+        boxes = source.propose(ds.frame(fid))
+        write_result_file(args.out / f"{fid}.txt", boxes)
+        n_boxes += len(boxes)
+    print(f"{source.name}: {n_boxes} proposals in {len(ids)} frames -> {args.out}")
+    return 0
+
+
+def configure_recall(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("data", type=Path, help="KITTI-layout dataset root (with label_2)")
+    parser.add_argument("--proposals", default="pretrained", help=SOURCE_HELP + " (default: pretrained)")
+    parser.add_argument("--split", default="all", help="ImageSets name, split file, or 'all' (default)")
+    parser.add_argument("--iou", type=float, default=0.5, help="IoU for a match (default 0.5)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the table as JSON here")
+
+
+def run_recall(args: argparse.Namespace) -> int:
+    """Print the Table II recall table of a source on a labelled split."""
+    import kitti
+    import proposals
+    from proposals.recall import RecallAccumulator, format_table
+
+    if not 0.0 < args.iou <= 1.0:
+        raise ValueError(f"--iou must be in (0, 1], got {args.iou}")
+    ds = kitti.KittiDataset(args.data)
+    ids = ds.ids(args.split)
+    source = proposals.get_source(args.proposals)
+    acc = RecallAccumulator(iou=args.iou)
+    for fid in _progress(ids, len(ids), "recall"):
+        frame = ds.frame(fid)
+        if frame.labels is None:
+            raise ValueError(f"frame {fid}: recall needs labels, and {ds.path('label_2', fid)} is missing")
+        acc.add(frame.labels, source.propose(frame))
+    result = acc.result(source=args.proposals, split=str(args.split))
+    print(format_table(result))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+def configure_train_proposer(parser: argparse.ArgumentParser) -> None:
+    from proposals.train import configure_parser
+
+    configure_parser(parser)
+
+
+def run_train_proposer(args: argparse.Namespace) -> int:
+    from proposals.train import run_from_args
+
+    return run_from_args(args)

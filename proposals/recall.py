@@ -1,0 +1,156 @@
+"""Recall of the proposal stage (the paper's Table II): how many labelled objects get a proposal.
+
+For every labelled object (DontCare excluded) and every proposal of a frame, with IoU from
+`proposals.matching.pairwise_iou` (xyxy image pixels):
+
+- ``recall``: fraction of objects with a proposal of **any** class at IoU >= ``iou`` (the pipeline's
+  sense: the object gets a frustum, and the LiDAR ConvNet decides its class);
+  ``recall_same_class``: the proposal must also carry the object's paper class.
+- ``mean_best_iou``: mean over objects of the best IoU with any proposal (0 when none overlaps).
+- ``precision``: fraction of a class's proposals that reach IoU >= ``iou`` with some object (of any class);
+  ``precision_same_class``: with an object of the proposal's class. Proposals that match no object and lie
+  mostly (>= 50 % of their area) inside one DontCare region are left out of precision, as KITTI's
+  evaluation does. Matching is by best IoU, not one-to-one (duplicates each count).
+- ``by_difficulty``: KITTI's cumulative levels over objects: Easy (difficulty 0), Moderate (0-1), Hard
+  (0-2); objects outside all levels count only in the class totals.
+
+`evaluate_recall` returns the JSON document of ``frustal recall --json``:
+``{"iou", "source", "split", "n_frames", "classes": {name: {...}}, "overall": {...}}``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from kitti import DIFFICULTY_NAMES, PAPER_CLASSES, Boxes2D, Labels
+
+
+@dataclass
+class RecallAccumulator:
+    """Per-object and per-proposal match records, gathered frame by frame."""
+
+    iou: float = 0.5
+    gt_class: list[np.ndarray] = field(default_factory=list)
+    gt_difficulty: list[np.ndarray] = field(default_factory=list)
+    gt_best: list[np.ndarray] = field(default_factory=list)
+    gt_best_same: list[np.ndarray] = field(default_factory=list)
+    p_class: list[np.ndarray] = field(default_factory=list)
+    p_best: list[np.ndarray] = field(default_factory=list)
+    p_best_same: list[np.ndarray] = field(default_factory=list)
+    p_ignored: list[np.ndarray] = field(default_factory=list)
+    n_frames: int = 0
+
+    def add(self, labels: Labels, boxes: Boxes2D) -> None:
+        """Add one frame: its labels and its proposals (classes ids into PAPER_CLASSES)."""
+        from proposals.matching import dontcare_fraction, pairwise_iou
+
+        gt_cls = labels.paper_class_ids
+        iou = pairwise_iou(labels.box2d, boxes.xyxy)  # (M objects, N proposals)
+        same = gt_cls[:, None] == boxes.classes[None, :]
+        m, n = iou.shape
+        self.gt_class.append(gt_cls)
+        self.gt_difficulty.append(labels.difficulty)
+        self.gt_best.append(iou.max(axis=1) if n else np.zeros(m))
+        self.gt_best_same.append(np.where(same, iou, 0).max(axis=1) if n else np.zeros(m))
+        p_best = iou.max(axis=0) if m else np.zeros(n)
+        self.p_class.append(boxes.classes)
+        self.p_best.append(p_best)
+        self.p_best_same.append(np.where(same, iou, 0).max(axis=0) if m else np.zeros(n))
+        dc = labels.dontcare if labels.dontcare is not None else np.zeros((0, 4))
+        in_dc = dontcare_fraction(boxes.xyxy, dc) >= 0.5 if len(dc) and n else np.zeros(n, bool)
+        self.p_ignored.append(in_dc & (p_best < self.iou))
+        self.n_frames += 1
+
+    def result(self, source: str = "", split: str = "") -> dict:
+        """The recall document (see the module docstring)."""
+        cat = lambda xs, dt=np.float64: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+        g_cls, g_diff = cat(self.gt_class, np.int64), cat(self.gt_difficulty, np.int64)
+        g_best, g_same = cat(self.gt_best), cat(self.gt_best_same)
+        p_cls, p_best, p_same = cat(self.p_class, np.int64), cat(self.p_best), cat(self.p_best_same)
+        p_ign = cat(self.p_ignored, bool)
+        thr = self.iou
+
+        def gt_stats(mask: np.ndarray) -> dict:
+            n = int(mask.sum())
+            return {
+                "n_gt": n,
+                "recall": float((g_best[mask] >= thr).mean()) if n else None,
+                "recall_same_class": float((g_same[mask] >= thr).mean()) if n else None,
+                "mean_best_iou": float(g_best[mask].mean()) if n else None,
+            }
+
+        def p_stats(mask: np.ndarray) -> dict:
+            counted = mask & ~p_ign
+            n = int(counted.sum())
+            return {
+                "n_proposals": int(mask.sum()),
+                "precision": float((p_best[counted] >= thr).mean()) if n else None,
+                "precision_same_class": float((p_same[counted] >= thr).mean()) if n else None,
+            }
+
+        def by_difficulty(mask: np.ndarray) -> dict:
+            return {
+                name: gt_stats(mask & (g_diff >= 0) & (g_diff <= level))
+                for level, name in enumerate(DIFFICULTY_NAMES)
+            }
+
+        classes = {}
+        for c, name in enumerate(PAPER_CLASSES):
+            gm, pm = g_cls == c, p_cls == c
+            if not gm.any() and not pm.any():
+                continue
+            classes[name] = {**gt_stats(gm), **p_stats(pm), "by_difficulty": by_difficulty(gm)}
+        every_g, every_p = np.ones(len(g_cls), bool), np.ones(len(p_cls), bool)
+        overall = {**gt_stats(every_g), **p_stats(every_p), "by_difficulty": by_difficulty(every_g)}
+        return {
+            "iou": thr,
+            "source": source,
+            "split": split,
+            "n_frames": self.n_frames,
+            "classes": classes,
+            "overall": overall,
+        }
+
+
+def evaluate_recall(
+    frames: Iterable[tuple[Labels, Boxes2D]], iou: float = 0.5, source: str = "", split: str = ""
+) -> dict:
+    """Recall document of (labels, proposals) pairs, one a frame."""
+    acc = RecallAccumulator(iou=iou)
+    for labels, boxes in frames:
+        acc.add(labels, boxes)
+    return acc.result(source, split)
+
+
+def _f(x: float | None, digits: int = 3) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def format_table(result: dict) -> str:
+    """Table II as text: one row a class (and 'All'), then recall per difficulty."""
+    head = (
+        f"{'class':<14} {'n_gt':>6} {'n_prop':>7} {'recall':>7} {'rec_cls':>7} {'mBestIoU':>8} "
+        f"{'prec':>6} {'prec_cls':>8} | " + " ".join(f"{d:>8}" for d in DIFFICULTY_NAMES)
+    )
+    lines = [
+        f"proposal recall at IoU >= {result['iou']} ({result['source']}, split {result['split']}, "
+        f"{result['n_frames']} frames)",
+        head,
+        "-" * len(head),
+    ]
+    rows = list(result["classes"].items()) + [("All", result["overall"])]
+    for name, r in rows:
+        diff = " ".join(f"{_f(r['by_difficulty'][d]['recall']):>8}" for d in DIFFICULTY_NAMES)
+        lines.append(
+            f"{name:<14} {r['n_gt']:>6} {r['n_proposals']:>7} {_f(r['recall']):>7} "
+            f"{_f(r['recall_same_class']):>7} {_f(r['mean_best_iou']):>8} {_f(r['precision']):>6} "
+            f"{_f(r['precision_same_class']):>8} | {diff}"
+        )
+    lines.append(
+        "recall per difficulty: KITTI's cumulative levels (Moderate includes Easy); "
+        "rec_cls/prec_cls: class must match"
+    )
+    return "\n".join(lines)
