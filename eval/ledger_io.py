@@ -1,0 +1,335 @@
+"""Read an active-learning run folder: ``run.json``, ``full/metrics.json``, ``recall.json`` and the ledgers.
+
+The layout is fixed in ``docs/contracts.md`` (section *active/*). This module only reads: every SQLite
+ledger is opened read-only, so ``frustal report`` can run beside a loop that is still writing, and only
+*finished* steps are seen (a step is finished iff its ``steps`` row exists; its arrays are written in the
+same transaction). eval/ never imports ``active``.
+
+Units: accuracies are fractions in [0, 1]; MSEs are of the normalised box encoding
+t = (w/w_max, l/l_max, h/h_max, d/d_max) (dimensionless).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import sqlite3
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+STRATEGY_ORDER: tuple[str, ...] = (
+    "random",
+    "softmax-entropy",
+    "mc-mi",
+    "mc-entropy",
+    "ensemble-mi",
+    "ensemble-entropy",
+)
+"""The paper's strategies in the row order of its Table I."""
+
+_ESTIMATOR_NAMES = {"random": "Baseline", "softmax": "Softmax", "mc": "MC-dropout", "ensemble": "Ensemble"}
+_QUERY_NAMES = {"entropy": "Entropy", "mi": "MI", "margin": "Margin", "varratio": "Variation ratio"}
+
+STEP_COLUMNS: tuple[str, ...] = (
+    "n_labelled",
+    "accuracy",
+    "mse",
+    "mse_w",
+    "mse_l",
+    "mse_h",
+    "mse_d",
+    "ensemble_accuracy",
+    "ensemble_mse",
+    "train_seconds",
+    "score_seconds",
+)
+
+_LEDGER_NAME = re.compile(r"^(?P<strategy>.+)__r(?P<repeat>\d+)\.sqlite$")
+
+
+def display_name(strategy: str) -> str:
+    """The paper's name of a strategy: ``"mc-entropy"`` -> ``"MC-dropout + Entropy"``.
+
+    Unknown names (user plug-ins) are returned unchanged.
+    """
+    if strategy == "random":
+        return "Baseline"
+    est, _, query = strategy.partition("-")
+    if est in _ESTIMATOR_NAMES and query in _QUERY_NAMES:
+        return f"{_ESTIMATOR_NAMES[est]} + {_QUERY_NAMES[query]}"
+    return strategy
+
+
+def strategy_sort_key(strategy: str) -> tuple[int, str]:
+    """Sort strategies in the paper's order, unknown ones after it by name."""
+    try:
+        return (STRATEGY_ORDER.index(strategy), strategy)
+    except ValueError:
+        return (len(STRATEGY_ORDER), strategy)
+
+
+def _connect_ro(path: Path) -> sqlite3.Connection:
+    """Open an SQLite file read-only (never creates or modifies it; safe beside a running writer)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"ledger not found: {path}")
+    try:
+        con = sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True, timeout=30.0)
+        con.execute("SELECT count(*) FROM sqlite_master").fetchone()
+    except sqlite3.DatabaseError as e:
+        raise ValueError(f"{path}: not a readable SQLite ledger ({e})") from None
+    return con
+
+
+def load_npy_bytes(blob: bytes, where: str = "") -> np.ndarray:
+    """Decode the ``np.save`` bytes stored in the ``arrays`` table."""
+    try:
+        return np.load(io.BytesIO(blob), allow_pickle=False)
+    except (ValueError, OSError) as e:
+        raise ValueError(f"{where}: array blob is not np.save data ({e})") from None
+
+
+@dataclass(frozen=True)
+class StepRows:
+    """The finished steps of one ledger, as column arrays sorted by step.
+
+    ``step`` (T,) int; each name of `STEP_COLUMNS` (T,) float (NaN where NULL);
+    ``per_class_accuracy`` a list of T dicts {class name: accuracy}.
+    """
+
+    step: np.ndarray
+    columns: dict[str, np.ndarray]
+    per_class_accuracy: list[dict[str, float]]
+
+    def __len__(self) -> int:
+        return int(self.step.size)
+
+    def column(self, name: str) -> np.ndarray:
+        if name not in self.columns:
+            raise KeyError(f"unknown step column {name!r}; known: {', '.join(self.columns)}")
+        return self.columns[name]
+
+
+class Ledger:
+    """One ``RUN/ledgers/<strategy>__r<repeat>.sqlite`` file, read-only.
+
+    The connection is opened per query, so no handle is held while the writer commits. The list of
+    finished steps is read once (a snapshot): a report made while the loop runs is consistent.
+    """
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        m = _LEDGER_NAME.match(self.path.name)
+        self._table_cache: set[str] | None = None
+        self._steps_cache: StepRows | None = None
+        cfg = self._config_table()
+        self.strategy: str = cfg.get("strategy") or (m.group("strategy") if m else self.path.stem)
+        rep = cfg.get("repeat")
+        if rep is None and m:
+            rep = m.group("repeat")
+        try:
+            self.repeat: int = int(rep) if rep is not None else 0
+        except ValueError:
+            raise ValueError(f"{self.path}: config key 'repeat' is not an integer: {rep!r}") from None
+        self.seed: str | None = cfg.get("seed")
+        try:
+            self.config: dict[str, Any] = json.loads(cfg["config"]) if cfg.get("config") else {}
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{self.path}: config key 'config' is not JSON ({e})") from None
+
+    def __repr__(self) -> str:
+        return f"Ledger({self.strategy!r}, repeat={self.repeat}, path={str(self.path)!r})"
+
+    def _query(self, sql: str, args: tuple = ()) -> list[tuple]:
+        con = _connect_ro(self.path)
+        try:
+            return con.execute(sql, args).fetchall()
+        except sqlite3.OperationalError as e:
+            raise ValueError(f"{self.path}: {e} (in: {sql.split(' FROM ')[-1][:40]})") from None
+        finally:
+            con.close()
+
+    def _tables(self) -> set[str]:
+        if self._table_cache is None:
+            self._table_cache = {r[0] for r in self._query("SELECT name FROM sqlite_master WHERE type='table'")}
+        return self._table_cache
+
+    def _config_table(self) -> dict[str, str]:
+        if "config" not in self._tables():
+            return {}
+        return {str(k): v for k, v in self._query("SELECT key, value FROM config")}
+
+    def steps(self) -> StepRows:
+        """The finished steps (rows of ``steps``), sorted by step (read once, then cached)."""
+        if self._steps_cache is None:
+            self._steps_cache = self._read_steps()
+        return self._steps_cache
+
+    def _read_steps(self) -> StepRows:
+        if "steps" not in self._tables():
+            return StepRows(np.zeros(0, int), {c: np.zeros(0) for c in STEP_COLUMNS}, [])
+        have = {r[1] for r in self._query("PRAGMA table_info(steps)")}
+        cols = [c for c in STEP_COLUMNS if c in have]
+        pca = "per_class_accuracy" if "per_class_accuracy" in have else "NULL"
+        rows = self._query(f"SELECT step, {pca}, {', '.join(cols) or 'NULL'} FROM steps ORDER BY step")
+        step = np.array([r[0] for r in rows], dtype=np.int64)
+        columns: dict[str, np.ndarray] = {}
+        for c in STEP_COLUMNS:
+            if c in cols:
+                k = cols.index(c) + 2
+                columns[c] = np.array([np.nan if r[k] is None else float(r[k]) for r in rows], float)
+            else:
+                columns[c] = np.full(len(rows), np.nan)
+        per_class: list[dict[str, float]] = []
+        for r in rows:
+            try:
+                d = json.loads(r[1]) if r[1] else {}
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{self.path}: step {r[0]} per_class_accuracy is not JSON ({e})") from None
+            per_class.append({str(k): (np.nan if v is None else float(v)) for k, v in d.items()})
+        return StepRows(step, columns, per_class)
+
+    def finished_steps(self) -> list[int]:
+        return [int(s) for s in self.steps().step]
+
+    def array_names(self, step: int) -> list[str]:
+        if "arrays" not in self._tables():
+            return []
+        return [r[0] for r in self._query("SELECT name FROM arrays WHERE step=? ORDER BY name", (step,))]
+
+    def array(self, step: int, name: str) -> np.ndarray | None:
+        """The array ``name`` stored at ``step`` (``test_labels`` lives at step -1), or None if absent.
+
+        Arrays of unfinished steps are never returned (a step is finished iff its ``steps`` row exists).
+        """
+        if "arrays" not in self._tables():
+            return None
+        if step >= 0 and step not in self.finished_steps():
+            return None
+        rows = self._query("SELECT data FROM arrays WHERE step=? AND name=?", (step, name))
+        if not rows:
+            return None
+        return load_npy_bytes(rows[0][0], f"{self.path} step {step} array {name!r}")
+
+    @cached_property
+    def test_labels(self) -> np.ndarray | None:
+        """(N_test,) int64 true class ids of the test samples, or None if not stored."""
+        a = self.array(-1, "test_labels")
+        return None if a is None else a.astype(np.int64)
+
+    def pool(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pool table: (sample (N,), label (N,), labelled_step (N,) float with NaN = unlabelled)."""
+        if "pool" not in self._tables():
+            raise ValueError(f"{self.path}: no 'pool' table")
+        rows = self._query("SELECT sample, label, labelled_step FROM pool ORDER BY sample")
+        sample = np.array([r[0] for r in rows], dtype=np.int64)
+        label = np.array([-1 if r[1] is None else r[1] for r in rows], dtype=np.int64)
+        lstep = np.array([np.nan if r[2] is None else float(r[2]) for r in rows], dtype=float)
+        return sample, label, lstep
+
+
+@dataclass
+class Run:
+    """A run folder: its metadata and its ledgers grouped by strategy (repeats sorted)."""
+
+    path: Path
+    info: dict[str, Any]
+    ledgers: dict[str, list[Ledger]]
+    full_metrics: dict[str, Any] | None
+    recall: dict[str, Any] | None
+    class_names: list[str]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def setting(self) -> str:
+        return str(self.info.get("setting", "unknown"))
+
+    @property
+    def strategies(self) -> list[str]:
+        return sorted(self.ledgers, key=strategy_sort_key)
+
+    def has(self, strategy: str) -> bool:
+        return bool(self.ledgers.get(strategy))
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+
+
+def _class_names(run_dir: Path, info: dict[str, Any], ledgers: dict[str, list[Ledger]]) -> list[str]:
+    """Class names in id order: from the pool store's meta.json, else the run config, else the ledgers."""
+    stores = info.get("stores") or {}
+    for key in ("pool", "test", "val"):
+        p = stores.get(key)
+        if not p:
+            continue
+        for cand in (Path(p), run_dir / p):
+            meta = cand / "meta.json"
+            if meta.is_file():
+                names = _read_json(meta).get("class_names")
+                if names:
+                    return [str(n) for n in names]
+    cfg = info.get("config") or {}
+    for holder in (info, cfg, cfg.get("data", {}) if isinstance(cfg.get("data"), dict) else {}):
+        names = holder.get("class_names") if isinstance(holder, dict) else None
+        if names:
+            return [str(n) for n in names]
+    # per_class_accuracy JSON keys keep the writer's order (class id order).
+    for group in ledgers.values():
+        for led in group:
+            st = led.steps()
+            for d in st.per_class_accuracy:
+                if d:
+                    return list(d)
+    return []
+
+
+def load_run(run_dir: Path | str) -> Run:
+    """Read a run folder (see ``docs/contracts.md``). Missing optional parts become notes, not errors."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"run folder not found: {run_dir}")
+    notes: list[str] = []
+    info_path = run_dir / "run.json"
+    if info_path.is_file():
+        info = _read_json(info_path)
+        if not isinstance(info, dict):
+            raise ValueError(f"{info_path}: expected a JSON object")
+    else:
+        info = {}
+        notes.append(f"no run.json in {run_dir}")
+    led_dir = run_dir / "ledgers"
+    paths = sorted(led_dir.glob("*.sqlite")) if led_dir.is_dir() else []
+    if not paths:
+        raise FileNotFoundError(f"no ledgers in {led_dir} (expected <strategy>__r<repeat>.sqlite)")
+    ledgers: dict[str, list[Ledger]] = {}
+    for p in paths:
+        led = Ledger(p)
+        ledgers.setdefault(led.strategy, []).append(led)
+    for group in ledgers.values():
+        group.sort(key=lambda led: led.repeat)
+    for s in info.get("strategies", []) or []:
+        if s not in ledgers:
+            notes.append(f"strategy {s!r} is in run.json but has no ledger yet")
+    full_path = run_dir / "full" / "metrics.json"
+    full = _read_json(full_path) if full_path.is_file() else None
+    if full is None:
+        notes.append("no full/metrics.json: Table I (relative to the fully trained network) is skipped")
+    recall_path = run_dir / "recall.json"
+    recall = _read_json(recall_path) if recall_path.is_file() else None
+    return Run(
+        path=run_dir,
+        info=info,
+        ledgers=ledgers,
+        full_metrics=full,
+        recall=recall,
+        class_names=_class_names(run_dir, info, ledgers),
+        notes=notes,
+    )
