@@ -64,7 +64,9 @@ def _check(probs: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarra
     if probs.ndim != 2 or labels.shape != (probs.shape[0],):
         raise ValueError(f"probs must be (N, C) and labels (N,), got {probs.shape} and {labels.shape}")
     if labels.size and (labels.min() < 0 or labels.max() >= probs.shape[1]):
-        raise ValueError(f"labels must be class ids in [0, {probs.shape[1]}), got [{labels.min()}, {labels.max()}]")
+        raise ValueError(
+            f"labels must be class ids in [0, {probs.shape[1]}), got [{labels.min()}, {labels.max()}]"
+        )
     return probs, labels
 
 
@@ -154,7 +156,9 @@ def calibration_series(run: Run, strategy: str, n_bins: int = 10, mode: str = "a
     return CalibrationSeries(strategy, np.array(steps, np.int64), err, ec)
 
 
-def pooled_reliability(run: Run, strategy: str, step: int, n_bins: int = 10, mode: str = "all") -> Reliability | None:
+def pooled_reliability(
+    run: Run, strategy: str, step: int, n_bins: int = 10, mode: str = "all"
+) -> Reliability | None:
     """The diagram at ``step`` with the points of all repeats that finished it pooled; None if none has."""
     confs, corrs = [], []
     for led in run.ledgers.get(strategy, []):
@@ -170,8 +174,9 @@ def pooled_reliability(run: Run, strategy: str, step: int, n_bins: int = 10, mod
     return reliability_from_points(np.concatenate(confs), np.concatenate(corrs), n_bins)
 
 
-def pick_steps(available: list[int], last_of_paper: int = 60, paper_steps: tuple[int, ...] = (5, 15, 30, 55),
-               n: int = 4) -> list[int]:
+def pick_steps(
+    available: list[int], last_of_paper: int = 60, paper_steps: tuple[int, ...] = (5, 15, 30, 55), n: int = 4
+) -> list[int]:
     """Steps for the calibration panels: the paper's 5, 15, 30, 55 of 60 scaled to this run's last step,
     each replaced by the nearest finished step; duplicates dropped."""
     if not available:

@@ -27,8 +27,11 @@ class QueriedFractions:
     pool_counts: np.ndarray
 
 
-def queried_fractions(labels: np.ndarray, labelled_step: np.ndarray, n_classes: int, last_step: int) -> QueriedFractions:
-    """From the pool table: labels (N,) class ids, labelled_step (N,) float (NaN = unlabelled, 0 = initial)."""
+def queried_fractions(
+    labels: np.ndarray, labelled_step: np.ndarray, n_classes: int, last_step: int
+) -> QueriedFractions:
+    """From the pool table: labels (N,) class ids, labelled_step (N,) float (NaN = unlabelled, 0 = "
+    "initial)."""
     labels = np.asarray(labels, np.int64)
     ls = np.asarray(labelled_step, float)
     if labels.size and labels.max() >= n_classes:
@@ -78,7 +81,9 @@ def _mean_fraction(ledgers: list[Ledger], n_classes: int) -> tuple[np.ndarray, n
     return np.arange(1, k + 1), stack.mean(axis=0), counts
 
 
-def class_distribution(run: Run, strategy: str = "ensemble-entropy", baseline: str = "random") -> ClassDistribution:
+def class_distribution(
+    run: Run, strategy: str = "ensemble-entropy", baseline: str = "random"
+) -> ClassDistribution:
     """Fig. 5 data for ``strategy`` against ``baseline`` (both must have ledgers)."""
     for s in (strategy, baseline):
         if not run.has(s):
@@ -92,5 +97,13 @@ def class_distribution(run: Run, strategy: str = "ensemble-entropy", baseline: s
     b_frac = np.pad(b_frac[:, :k], ((0, c - b_frac.shape[0]), (0, 0)))
     names = list(run.class_names) + [f"class {i}" for i in range(len(run.class_names), c)]
     share = counts / counts.sum() if counts.sum() > 0 else counts
-    return ClassDistribution(strategy, baseline, names[:c], np.arange(1, k + 1), s_frac - b_frac, s_frac, b_frac,
-                             np.pad(share, (0, c - share.size)))
+    return ClassDistribution(
+        strategy,
+        baseline,
+        names[:c],
+        np.arange(1, k + 1),
+        s_frac - b_frac,
+        s_frac,
+        b_frac,
+        np.pad(share, (0, c - share.size)),
+    )

@@ -13,23 +13,48 @@ from eval.tables import RULES
 def configure_report(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", type=Path, help="run folder (holds run.json, full/, ledgers/)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default RUN/report)")
-    parser.add_argument("--pretrained-run", type=Path, default=None,
-                        help="a run of the pretrained-proposal setting, for Fig. 7 (and its Table II)")
-    parser.add_argument("--rule", choices=RULES, default="stay",
-                        help="Table I: 'stay' = first step from which the curve stays within the error "
-                        "(default), 'first' = first step within it")
-    parser.add_argument("--two-sided", action="store_true",
-                        help="Table I: use |acc_full - acc_m| literally (a better network can be 'outside')")
+    parser.add_argument(
+        "--pretrained-run",
+        type=Path,
+        default=None,
+        help="a run of the pretrained-proposal setting, for Fig. 7 (and its Table II)",
+    )
+    parser.add_argument(
+        "--rule",
+        choices=RULES,
+        default="stay",
+        help="Table I: 'stay' = first step from which the curve stays within the error "
+        "(default), 'first' = first step within it",
+    )
+    parser.add_argument(
+        "--two-sided",
+        action="store_true",
+        help="Table I: use |acc_full - acc_m| literally (a better network can be 'outside')",
+    )
     parser.add_argument("--bins", type=int, default=10, help="calibration bins (default 10)")
-    parser.add_argument("--calibration-mode", choices=MODES, default="all",
-                        help="'all' = every class probability p(y=c|x) (default), 'top' = top-label only")
-    parser.add_argument("--calibration-steps", type=int, nargs="+", default=None,
-                        help="query steps of the calibration panels (default: the paper's 5/15/30/55 of 60, "
-                        "scaled to the run)")
-    parser.add_argument("--sparsification-step", type=int, default=None,
-                        help="query step of the Fig. 6a error curve (default: the middle finished step)")
-    parser.add_argument("--focus", default="ensemble-entropy",
-                        help="strategy of Fig. 5 / 6a / 7 (default ensemble-entropy)")
+    parser.add_argument(
+        "--calibration-mode",
+        choices=MODES,
+        default="all",
+        help="'all' = every class probability p(y=c|x) (default), 'top' = top-label only",
+    )
+    parser.add_argument(
+        "--calibration-steps",
+        type=int,
+        nargs="+",
+        default=None,
+        help="query steps of the calibration panels (default: the paper's 5/15/30/55 of 60, "
+        "scaled to the run)",
+    )
+    parser.add_argument(
+        "--sparsification-step",
+        type=int,
+        default=None,
+        help="query step of the Fig. 6a error curve (default: the middle finished step)",
+    )
+    parser.add_argument(
+        "--focus", default="ensemble-entropy", help="strategy of Fig. 5 / 6a / 7 (default ensemble-entropy)"
+    )
     parser.add_argument("--baseline", default="random", help="baseline strategy (default random)")
 
 

@@ -76,8 +76,14 @@ class Curve:
 
     def restrict(self, mask: np.ndarray) -> Curve:
         """The curve at the steps where ``mask`` (T,) is True."""
-        return Curve(self.strategy, self.metric, self.steps[mask], self.n_labelled[mask],
-                     self.values[:, mask], self.repeats)
+        return Curve(
+            self.strategy,
+            self.metric,
+            self.steps[mask],
+            self.n_labelled[mask],
+            self.values[:, mask],
+            self.repeats,
+        )
 
 
 def curve_from_ledgers(strategy: str, ledgers: list[Ledger], metric: str) -> Curve:
@@ -128,6 +134,12 @@ def per_class_curves(run: Run, strategy: str) -> dict[str, Curve]:
         for i, r in enumerate(rows):
             for j, s in enumerate(r.step):
                 values[i, idx[int(s)]] = r.per_class_accuracy[j].get(name, np.nan)
-        out[name] = Curve(strategy, f"acc:{name}", np.array(all_steps, np.int64), n_labelled, values,
-                          tuple(led.repeat for led in ledgers))
+        out[name] = Curve(
+            strategy,
+            f"acc:{name}",
+            np.array(all_steps, np.int64),
+            n_labelled,
+            values,
+            tuple(led.repeat for led in ledgers),
+        )
     return out

@@ -155,7 +155,9 @@ class Ledger:
 
     def _tables(self) -> set[str]:
         if self._table_cache is None:
-            self._table_cache = {r[0] for r in self._query("SELECT name FROM sqlite_master WHERE type='table'")}
+            self._table_cache = {
+                r[0] for r in self._query("SELECT name FROM sqlite_master WHERE type='table'")
+            }
         return self._table_cache
 
     def _config_table(self) -> dict[str, str]:

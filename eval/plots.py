@@ -50,8 +50,16 @@ def _style(ax: plt.Axes) -> None:
     ax.tick_params(labelsize=9)
 
 
-def _band(ax: plt.Axes, x: np.ndarray, mean: np.ndarray, std: np.ndarray, c: str, label: str,
-          lw: float = 1.6, ls: str = "-") -> None:
+def _band(
+    ax: plt.Axes,
+    x: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
+    c: str,
+    label: str,
+    lw: float = 1.6,
+    ls: str = "-",
+) -> None:
     ok = np.isfinite(mean)
     ax.plot(x[ok], mean[ok], color=c, lw=lw, ls=ls, label=label)
     if np.any(std[ok] > 0):
@@ -71,8 +79,9 @@ def _repeats_note(curves: Sequence[Curve]) -> str:
     return f"mean ± std over {r} repeat{'s' if ns != [1] else ''}"
 
 
-def plot_learning_curves(panels: Sequence[tuple[str, dict[str, Curve], float | None]], path: Path,
-                         title: str | None = None) -> Path:
+def plot_learning_curves(
+    panels: Sequence[tuple[str, dict[str, Curve], float | None]], path: Path, title: str | None = None
+) -> Path:
     """One panel per (metric, {strategy: Curve}, full-trained value or None); x = labelled samples.
 
     Fig. 3 (a) accuracy, (b) MSE of all strategies; Fig. 7 the same for Ensemble + Entropy vs Baseline.
@@ -85,14 +94,25 @@ def plot_learning_curves(panels: Sequence[tuple[str, dict[str, Curve], float | N
             ax.axhline(full, color="grey", ls="--", lw=1.2, label="Full-trained network")
         ax.set_xlabel("Number of labelled training samples")
         ax.set_ylabel(METRICS.get(metric, metric))
-        ax.set_title(f"({chr(ord('a') + k)}) {'Classification' if 'acc' in metric else 'Localisation'}",
-                     fontsize=11)
+        ax.set_title(
+            f"({chr(ord('a') + k)}) {'Classification' if 'acc' in metric else 'Localisation'}", fontsize=11
+        )
         if curves:
-            ax.text(0.99, 0.02 if "acc" in metric else 0.98, _repeats_note(list(curves.values())),
-                    transform=ax.transAxes, ha="right", va="bottom" if "acc" in metric else "top",
-                    fontsize=8, color="grey")
-        ax.legend(fontsize=8.5, loc="lower right" if "acc" in metric else "upper right",
-                  bbox_to_anchor=(1.0, 0.06) if "acc" in metric else (1.0, 0.92))
+            ax.text(
+                0.99,
+                0.02 if "acc" in metric else 0.98,
+                _repeats_note(list(curves.values())),
+                transform=ax.transAxes,
+                ha="right",
+                va="bottom" if "acc" in metric else "top",
+                fontsize=8,
+                color="grey",
+            )
+        ax.legend(
+            fontsize=8.5,
+            loc="lower right" if "acc" in metric else "upper right",
+            bbox_to_anchor=(1.0, 0.06) if "acc" in metric else (1.0, 0.92),
+        )
         _style(ax)
     if title:
         fig.suptitle(title, fontsize=12)
@@ -124,8 +144,12 @@ def plot_per_class(curves: dict[str, dict[str, Curve]], class_names: Sequence[st
     return _save(fig, path)
 
 
-def plot_calibration(diagrams: dict[int, dict[str, Reliability]], series: dict[str, CalibrationSeries],
-                     path: Path, n_repeats_note: str = "") -> Path:
+def plot_calibration(
+    diagrams: dict[int, dict[str, Reliability]],
+    series: dict[str, CalibrationSeries],
+    path: Path,
+    n_repeats_note: str = "",
+) -> Path:
     """Fig. 4: calibration plots at the chosen steps (one panel each) and the calibration error vs step."""
     steps = list(diagrams)
     n = len(steps) + 1
@@ -135,8 +159,15 @@ def plot_calibration(diagrams: dict[int, dict[str, Reliability]], series: dict[s
         ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="Perfect calibration")
         for s, rel in diagrams[step].items():
             ok = rel.counts > 0
-            ax.plot(rel.conf[ok], rel.freq[ok], "o-", ms=3.5, lw=1.4, color=colour(s),
-                    label=ESTIMATOR_LABELS.get(s, display_name(s)))
+            ax.plot(
+                rel.conf[ok],
+                rel.freq[ok],
+                "o-",
+                ms=3.5,
+                lw=1.4,
+                color=colour(s),
+                label=ESTIMATOR_LABELS.get(s, display_name(s)),
+            )
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
         ax.set_aspect("equal")
@@ -184,17 +215,29 @@ def _mean_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return m, np.nan_to_num(sd)
 
 
-def plot_sparsification(example: tuple[str, int, SparsificationCurve, int] | None,
-                        series: dict[str, SparsificationSeries], path: Path) -> Path:
+def plot_sparsification(
+    example: tuple[str, int, SparsificationCurve, int] | None,
+    series: dict[str, SparsificationSeries],
+    path: Path,
+) -> Path:
     """Fig. 6: (a) the error curve and its oracle for one strategy at one step; (b) error sum vs step."""
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
     if example is not None:
         s, step, cur, nrep = example
-        a.plot(100 * cur.fractions, cur.curve, color=colour(s), lw=1.8, label=f"{display_name(s)} (by uncertainty)")
+        a.plot(
+            100 * cur.fractions,
+            cur.curve,
+            color=colour(s),
+            lw=1.8,
+            label=f"{display_name(s)} (by uncertainty)",
+        )
         a.plot(100 * cur.fractions, cur.oracle, color="grey", ls="--", lw=1.5, label="Oracle (by true error)")
         a.fill_between(100 * cur.fractions, cur.oracle, cur.curve, color=colour(s), alpha=0.12, lw=0)
-        a.set_title(f"(a) Error curve, {display_name(s)}, query step {step}"
-                    + (f"\n(mean over {nrep} repeats)" if nrep > 1 else ""), fontsize=10)
+        a.set_title(
+            f"(a) Error curve, {display_name(s)}, query step {step}"
+            + (f"\n(mean over {nrep} repeats)" if nrep > 1 else ""),
+            fontsize=10,
+        )
         a.legend(fontsize=8.5)
     else:
         a.text(0.5, 0.5, "no stored predictions", ha="center", va="center", transform=a.transAxes)
@@ -223,8 +266,10 @@ def plot_class_distribution(cd: ClassDistribution, path: Path) -> Path:
     ax.axhline(0, color="black", lw=1)
     ax.set_xlabel("Query step")
     ax.set_ylabel("Queried samples relative to Baseline\n(% of the class in the unlabelled pool)")
-    ax.set_title(f"Class distribution of queried samples: {display_name(cd.strategy)} vs "
-                 f"{display_name(cd.baseline)}", fontsize=10)
+    ax.set_title(
+        f"Class distribution of queried samples: {display_name(cd.strategy)} vs {display_name(cd.baseline)}",
+        fontsize=10,
+    )
     ax.legend(fontsize=8.5)
     _style(ax)
     fig.tight_layout()

@@ -75,14 +75,16 @@ def _status_rows(run: Run) -> list[dict[str, object]]:
             st = led.steps()
             steps = [int(x) for x in st.step]
             missing = sorted(set(range(max(steps) + 1)) - set(steps)) if steps else []
-            rows.append({
-                "strategy": display_name(s),
-                "repeat": led.repeat,
-                "finished steps": len(steps),
-                "last step": steps[-1] if steps else "",
-                "labelled at last step": int(st.columns["n_labelled"][-1]) if steps else "",
-                "missing steps": ", ".join(map(str, missing)) if missing else "",
-            })
+            rows.append(
+                {
+                    "strategy": display_name(s),
+                    "repeat": led.repeat,
+                    "finished steps": len(steps),
+                    "last step": steps[-1] if steps else "",
+                    "labelled at last step": int(st.columns["n_labelled"][-1]) if steps else "",
+                    "missing steps": ", ".join(map(str, missing)) if missing else "",
+                }
+            )
     return rows
 
 
@@ -90,9 +92,15 @@ def _curve_rows(curves: dict[str, Curve]) -> list[dict[str, object]]:
     rows = []
     for s, c in curves.items():
         for j, step in enumerate(c.steps):
-            r: dict[str, object] = {"strategy": s, "metric": c.metric, "step": int(step),
-                                    "n_labelled": float(c.n_labelled[j]), "mean": float(c.mean[j]),
-                                    "std": float(c.std[j]), "repeats": int(c.count[j])}
+            r: dict[str, object] = {
+                "strategy": s,
+                "metric": c.metric,
+                "step": int(step),
+                "n_labelled": float(c.n_labelled[j]),
+                "mean": float(c.mean[j]),
+                "std": float(c.std[j]),
+                "repeats": int(c.count[j]),
+            }
             for i, rep in enumerate(c.repeats):
                 v = c.values[i, j]
                 r[f"r{rep}"] = "" if not np.isfinite(v) else float(v)
@@ -109,15 +117,18 @@ def _full(run: Run, key: str) -> float | None:
         return None
 
 
-def _learning_section(run: Run, out: Path, title: str, strategies: list[str] | None, fig_name: str,
-                      caption: str) -> Section:
+def _learning_section(
+    run: Run, out: Path, title: str, strategies: list[str] | None, fig_name: str, caption: str
+) -> Section:
     sec = Section(title)
     acc = learning_curves(run, "accuracy")
     mse = learning_curves(run, "mse")
     if strategies is not None:
         missing = [s for s in strategies if s not in acc]
         if missing:
-            sec.text.append("Missing strategies (no finished step): " + ", ".join(display_name(s) for s in missing))
+            sec.text.append(
+                "Missing strategies (no finished step): " + ", ".join(display_name(s) for s in missing)
+            )
         acc = {s: c for s, c in acc.items() if s in strategies}
         mse = {s: c for s, c in mse.items() if s in strategies}
     if not acc:
@@ -146,18 +157,31 @@ def _table_one_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     md = tables.table_one_markdown(t1)
     md_rep = tables.table_one_markdown(t1, per_repeat=True)
     rows = tables.table_one_rows(t1)
-    sec.files += [_write(out / "table1.md", md), _write(out / "table1_per_repeat.md", md_rep),
-                  _write(out / "table1.csv", tables.to_csv(rows))]
+    sec.files += [
+        _write(out / "table1.md", md),
+        _write(out / "table1_per_repeat.md", md_rep),
+        _write(out / "table1.csv", tables.to_csv(rows)),
+    ]
     sec.tables.append(("Table I (by the mean curve over repeats; saving vs Baseline in parentheses)", md))
     sec.tables.append(("Table I per repeat (mean-curve value, then each repeat's own crossing)", md_rep))
-    rule = ("the first step from which the curve stays within the error for all later finished steps"
-            if opt.rule == "stay" else "the first step within the error")
+    rule = (
+        "the first step from which the curve stays within the error for all later finished steps"
+        if opt.rule == "stay"
+        else "the first step within the error"
+    )
+    sided = (
+        " (both as absolute values)"
+        if opt.two_sided
+        else " (a network better than the reference counts as within)"
+    )
     sec.text.append(
-        f"Reference: accuracy {t1.acc_full:.4f}, MSE {t1.mse_full:.5g} (fully trained network). Classification "
+        f"Reference: accuracy {t1.acc_full:.4f}, MSE {t1.mse_full:.5g} (fully trained network). "
+        "Classification "
         f"error = acc_full - acc_m in accuracy points, localisation error = (mse_m - mse_full) / mse_full"
-        f"{' (both as absolute values)' if opt.two_sided else ' (a network better than the reference counts as within)'}."
+        f"{sided}."
         f" A level is reached at {rule}. n.r. = not reached by the last finished step (shown in brackets);"
-        " * = reached only at the last finished step (not yet confirmed); >+x% = the Baseline did not reach the"
+        " * = reached only at the last finished step (not yet confirmed); >+x% = the Baseline did "
+        "not reach the"
         " level, so the saving is a lower bound computed with the Baseline's last labelled count."
     )
     if t1.baseline is None:
@@ -174,15 +198,20 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     series = {s: cal.calibration_series(run, s, opt.n_bins, opt.calibration_mode) for s in present}
     series = {s: v for s, v in series.items() if np.isfinite(v.error).any()}
     if not series:
-        sec.text.append("Skipped: no stored test predictions (test_probs_unc / test_labels) for "
-                        + ", ".join(display_name(s) for s in ESTIMATOR_RUNS) + ".")
+        sec.text.append(
+            "Skipped: no stored test predictions (test_probs_unc / test_labels) for "
+            + ", ".join(display_name(s) for s in ESTIMATOR_RUNS)
+            + "."
+        )
         return sec
     common = sorted(set.intersection(*[set(int(x) for x in v.steps) for v in series.values()]))
     if opt.calibration_steps:
         steps = [s for s in opt.calibration_steps if s in common]
         bad = [s for s in opt.calibration_steps if s not in common]
         if bad:
-            sec.text.append(f"Requested calibration steps {bad} are not finished by every estimator; skipped.")
+            sec.text.append(
+                f"Requested calibration steps {bad} are not finished by every estimator; skipped."
+            )
     else:
         steps = cal.pick_steps(common)
     diagrams: dict[int, dict[str, cal.Reliability]] = {}
@@ -193,12 +222,17 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     note = f"mean ± std over {'/'.join(map(str, nrep))} repeat{'s' if nrep != [1] else ''}"
     sec.images.append(plots.plot_calibration(diagrams, series, out / "fig4_calibration.png", note))
     sec.images.append(plots.plot_ece(series, out / "fig4_ece.png"))
-    what = ("every class probability p(y=c|x) of every test sample, correct iff c is the true class"
-            if opt.calibration_mode == "all" else "the top-label confidence, correct iff the top class is true")
+    what = (
+        "every class probability p(y=c|x) of every test sample, correct iff c is the true class"
+        if opt.calibration_mode == "all"
+        else "the top-label confidence, correct iff the top class is true"
+    )
     sec.text.append(
         f"Binned ({opt.n_bins} equal-width bins): {what}; probabilities are the estimator's mean prediction "
-        "(softmax / MC-dropout mean / ensemble mean). Diagrams pool the repeats at each step. Calibration error "
-        "= mean |frequency - mean probability| over the non-empty bins (the paper's measure); ECE = top-label, "
+        "(softmax / MC-dropout mean / ensemble mean). Diagrams pool the repeats at each step. "
+        "Calibration error "
+        "= mean |frequency - mean probability| over the non-empty bins (the paper's measure); ECE = "
+        "top-label, "
         "count-weighted. Steps chosen as the paper's 5, 15, 30, 55 of 60, scaled to this run's length."
     )
     rows = []
@@ -206,16 +240,27 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         for i, led in enumerate(run.ledgers[s]):
             for j, st in enumerate(v.steps):
                 if np.isfinite(v.error[i, j]):
-                    rows.append({"strategy": s, "name": display_name(s), "repeat": led.repeat, "step": int(st),
-                                 "calibration_error": round(float(v.error[i, j]), 5),
-                                 "ece": round(float(v.ece[i, j]), 5)})
+                    rows.append(
+                        {
+                            "strategy": s,
+                            "name": display_name(s),
+                            "repeat": led.repeat,
+                            "step": int(st),
+                            "calibration_error": round(float(v.error[i, j]), 5),
+                            "ece": round(float(v.ece[i, j]), 5),
+                        }
+                    )
     sec.files.append(_write(out / "calibration.csv", tables.to_csv(rows)))
     summary = []
     for s, v in series.items():
-        summary.append({"estimator": plots.ESTIMATOR_LABELS.get(s, display_name(s)),
-                        "mean calibration error over steps": round(float(np.nanmean(v.error)), 4),
-                        "mean ECE over steps": round(float(np.nanmean(v.ece)), 4),
-                        "calibration error at last step": round(float(np.nanmean(v.error[:, -1])), 4)})
+        summary.append(
+            {
+                "estimator": plots.ESTIMATOR_LABELS.get(s, display_name(s)),
+                "mean calibration error over steps": round(float(np.nanmean(v.error)), 4),
+                "mean ECE over steps": round(float(np.nanmean(v.ece)), 4),
+                "calibration error at last step": round(float(np.nanmean(v.error[:, -1])), 4),
+            }
+        )
     sec.html_tables.append(("Calibration summary", summary))
     sec.files.append(_write(out / "calibration_summary.csv", tables.to_csv(summary)))
     return sec
@@ -246,7 +291,8 @@ def _sparsification_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     sec.text.append(
         "Uncertainty = predictive entropy of the estimator's mean prediction; error = its cross-entropy loss "
         "(nats). The most uncertain fraction is removed and the mean error of the rest plotted; the oracle "
-        "removes by the true error. Error sum = mean |curve - oracle| over the fractions 0..98% (unnormalised, "
+        "removes by the true error. Error sum = mean |curve - oracle| over the fractions 0..98% "
+        "(unnormalised, "
         "nats; the version normalised by the error at 0% is in the CSV)."
     )
     rows = []
@@ -254,14 +300,25 @@ def _sparsification_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         for i, led in enumerate(run.ledgers[s]):
             for j, st in enumerate(v.steps):
                 if np.isfinite(v.error_sum[i, j]):
-                    rows.append({"strategy": s, "name": display_name(s), "repeat": led.repeat, "step": int(st),
-                                 "error_sum": round(float(v.error_sum[i, j]), 5),
-                                 "error_sum_normalised": round(float(v.error_sum_normalised[i, j]), 5)})
+                    rows.append(
+                        {
+                            "strategy": s,
+                            "name": display_name(s),
+                            "repeat": led.repeat,
+                            "step": int(st),
+                            "error_sum": round(float(v.error_sum[i, j]), 5),
+                            "error_sum_normalised": round(float(v.error_sum_normalised[i, j]), 5),
+                        }
+                    )
     sec.files.append(_write(out / "sparsification.csv", tables.to_csv(rows)))
-    summary = [{"estimator": plots.ESTIMATOR_LABELS.get(s, display_name(s)),
-                "mean error sum over steps": round(float(np.nanmean(v.error_sum)), 4),
-                "mean normalised error sum": round(float(np.nanmean(v.error_sum_normalised)), 4)}
-               for s, v in series.items()]
+    summary = [
+        {
+            "estimator": plots.ESTIMATOR_LABELS.get(s, display_name(s)),
+            "mean error sum over steps": round(float(np.nanmean(v.error_sum)), 4),
+            "mean normalised error sum": round(float(np.nanmean(v.error_sum_normalised)), 4),
+        }
+        for s, v in series.items()
+    ]
     sec.html_tables.append(("Sparsification summary", summary))
     return sec
 
@@ -282,20 +339,32 @@ def _class_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         return sec
     sec.images.append(plots.plot_class_distribution(cd, out / "fig5_class_distribution.png"))
     sec.text.append(
-        f"Cumulative samples queried per class by {display_name(opt.focus)} minus {display_name(opt.baseline)} "
+        f"Cumulative samples queried per class by {display_name(opt.focus)} minus "
+        f"{display_name(opt.baseline)} "
         "(means over repeats), divided by the number of samples of the class in the unlabelled pool at the "
         "start (initial set excluded). Above zero: queried more often than random sampling."
     )
     rows = []
     for i, name in enumerate(cd.class_names):
         for j, st in enumerate(cd.steps):
-            rows.append({"class": name, "step": int(st), "relative_percent": round(100 * float(cd.relative[i, j]), 4),
-                         "strategy_percent": round(100 * float(cd.strategy_fraction[i, j]), 4),
-                         "baseline_percent": round(100 * float(cd.baseline_fraction[i, j]), 4)})
+            rows.append(
+                {
+                    "class": name,
+                    "step": int(st),
+                    "relative_percent": round(100 * float(cd.relative[i, j]), 4),
+                    "strategy_percent": round(100 * float(cd.strategy_fraction[i, j]), 4),
+                    "baseline_percent": round(100 * float(cd.baseline_fraction[i, j]), 4),
+                }
+            )
     sec.files.append(_write(out / "class_distribution.csv", tables.to_csv(rows)))
-    share = [{"class": n, "share of the unlabelled pool (%)": round(100 * float(cd.pool_share[i]), 2),
-              "relative at last step (%)": round(100 * float(cd.relative[i, -1]), 2)}
-             for i, n in enumerate(cd.class_names)]
+    share = [
+        {
+            "class": n,
+            "share of the unlabelled pool (%)": round(100 * float(cd.pool_share[i]), 2),
+            "relative at last step (%)": round(100 * float(cd.relative[i, -1]), 2),
+        }
+        for i, n in enumerate(cd.class_names)
+    ]
     sec.html_tables.append(("Pool shares and the difference at the last step", share))
     return sec
 
@@ -317,9 +386,16 @@ def _per_class_section(run: Run, out: Path) -> Section:
             ok = np.flatnonzero(c.complete)
             if ok.size:
                 j = ok[-1]
-                rows.append({"strategy": display_name(s), "class": n, "step": int(c.steps[j]),
-                             "n_labelled": int(c.n_labelled[j]), "accuracy": round(float(c.mean[j]), 4),
-                             "std": round(float(c.std[j]), 4)})
+                rows.append(
+                    {
+                        "strategy": display_name(s),
+                        "class": n,
+                        "step": int(c.steps[j]),
+                        "n_labelled": int(c.n_labelled[j]),
+                        "accuracy": round(float(c.mean[j]), 4),
+                        "std": round(float(c.std[j]), 4),
+                    }
+                )
     sec.html_tables.append(("Per-class accuracy at the last step all repeats finished", rows))
     sec.files.append(_write(out / "per_class_accuracy.csv", tables.to_csv(rows)))
     return sec
@@ -336,7 +412,10 @@ def _recall_section(recall: dict[str, Any] | None, out: Path, where: str) -> Sec
         sec.text.append(f"Skipped: {where}/recall.json: {e}")
         return sec
     md = tables.rows_markdown(rows)
-    sec.files += [_write(out / "table2_recall.md", md), _write(out / "table2_recall.csv", tables.to_csv(rows))]
+    sec.files += [
+        _write(out / "table2_recall.md", md),
+        _write(out / "table2_recall.csv", tables.to_csv(rows)),
+    ]
     sec.tables.append((f"Table II (IoU >= {recall.get('iou', '?')}, source {recall.get('source', '?')})", md))
     return sec
 
@@ -353,7 +432,9 @@ def _md_table_to_html(md: str) -> str:
         return [c.strip() for c in ln.strip().strip("|").split("|")]
 
     head = cells(lines[0])
-    out = ["<table><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr></thead><tbody>"]
+    out = [
+        "<table><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr></thead><tbody>"
+    ]
     for ln in lines[2:]:
         tds = "".join(f"<td>{'<br>'.join(html.escape(p) for p in c.split('<br>'))}</td>" for c in cells(ln))
         out.append(f"<tr>{tds}</tr>")
@@ -368,8 +449,8 @@ def _rows_to_html(rows: list[dict[str, object]]) -> str:
 
 
 _CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1400px;margin:2em auto;padding:0 1em;
-color:#222;line-height:1.45}
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1400px;margin:2em auto;
+padding:0 1em;color:#222;line-height:1.45}
 h1{font-size:1.6em}h2{font-size:1.25em;border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:2em}
 table{border-collapse:collapse;margin:.6em 0;font-size:.9em}th,td{border:1px solid #ccc;padding:.3em .6em;
 text-align:center}tbody tr:nth-child(odd){background:#f4f4f4}td:first-child,th:first-child{text-align:left}
@@ -380,14 +461,21 @@ font-size:.8em}.note{color:#555}.files{font-size:.85em;color:#666}
 
 def _html(run: Run, sections: list[Section], out: Path, pretrained: Run | None) -> str:
     title = f"frustal report: {run.path.name}"
-    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-             f"<style>{_CSS}</style></head><body>", f"<h1>{html.escape(title)}</h1>"]
+    parts = [
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{_CSS}</style></head><body>",
+        f"<h1>{html.escape(title)}</h1>",
+    ]
     gen = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    parts.append(f"<p class='note'>Run folder <code>{html.escape(str(run.path))}</code>, setting "
-                 f"<b>{html.escape(run.setting)}</b>, profile <b>{html.escape(str(run.info.get('profile', '?')))}"
-                 f"</b>; generated {gen}.</p>")
+    parts.append(
+        f"<p class='note'>Run folder <code>{html.escape(str(run.path))}</code>, setting "
+        f"<b>{html.escape(run.setting)}</b>, profile <b>{html.escape(str(run.info.get('profile', '?')))}"
+        f"</b>; generated {gen}.</p>"
+    )
     if pretrained is not None:
-        parts.append(f"<p class='note'>Second setting from <code>{html.escape(str(pretrained.path))}</code>.</p>")
+        parts.append(
+            f"<p class='note'>Second setting from <code>{html.escape(str(pretrained.path))}</code>.</p>"
+        )
     for n in run.notes:
         parts.append(f"<p class='note'>Note: {html.escape(n)}</p>")
     for sec in sections:
@@ -404,11 +492,17 @@ def _html(run: Run, sections: list[Section], out: Path, pretrained: Run | None) 
         if sec.files or sec.images:
             names = ", ".join(html.escape(str(p.relative_to(out))) for p in sec.images + sec.files)
             parts.append(f"<p class='files'>Files: {names}</p>")
-    parts.append("<h2>Run configuration (run.json)</h2><pre>"
-                 + html.escape(json.dumps(run.info, indent=2, sort_keys=True)) + "</pre>")
+    parts.append(
+        "<h2>Run configuration (run.json)</h2><pre>"
+        + html.escape(json.dumps(run.info, indent=2, sort_keys=True))
+        + "</pre>"
+    )
     if run.full_metrics is not None:
-        parts.append("<h3>Fully trained network (full/metrics.json)</h3><pre>"
-                     + html.escape(json.dumps(run.full_metrics, indent=2)) + "</pre>")
+        parts.append(
+            "<h3>Fully trained network (full/metrics.json)</h3><pre>"
+            + html.escape(json.dumps(run.full_metrics, indent=2))
+            + "</pre>"
+        )
     parts.append("</body></html>")
     return "\n".join(parts)
 
@@ -429,7 +523,9 @@ def _markdown(run: Run, sections: list[Section], out: Path) -> str:
     return "\n".join(lines)
 
 
-def build_report(run_dir: Path | str, out: Path | str | None = None, options: ReportOptions | None = None) -> Path:
+def build_report(
+    run_dir: Path | str, out: Path | str | None = None, options: ReportOptions | None = None
+) -> Path:
     """Write the report of ``run_dir`` into ``out`` (default ``RUN/report``); return the HTML page's path."""
     opt = options or ReportOptions()
     run = load_run(run_dir)
@@ -445,13 +541,21 @@ def build_report(run_dir: Path | str, out: Path | str | None = None, options: Re
 
     perfect_like = run.setting != "pretrained" or len(run.strategies) > 2
     if perfect_like:
-        sections.append(_learning_section(
-            run, out, "Fig. 3: active learning performance", None, "fig3_learning_curves.png",
-            "Detection performance of the Baseline and the active learning strategies: (a) classification "
-            "accuracy and (b) MSE of the normalised box t on the test set against the number of labelled "
-            "samples; the line is the mean over repeats, the band ± one standard deviation; dashed: the fully "
-            "trained network.",
-        ))
+        sections.append(
+            _learning_section(
+                run,
+                out,
+                "Fig. 3: active learning performance",
+                None,
+                "fig3_learning_curves.png",
+                "Detection performance of the Baseline and the active learning strategies: (a) "
+                "classification "
+                "accuracy and (b) MSE of the normalised box t on the test set against the number of labelled "
+                "samples; the line is the mean over repeats, the band ± one standard deviation; "
+                "dashed: the fully "
+                "trained network.",
+            )
+        )
     sections.append(_table_one_section(run, out, opt))
     sections.append(_per_class_section(run, out))
     sections.append(_calibration_section(run, out, opt))
@@ -460,9 +564,13 @@ def build_report(run_dir: Path | str, out: Path | str | None = None, options: Re
     second = run if run.setting == "pretrained" else pretrained
     if second is not None:
         sec = _learning_section(
-            second, out, "Fig. 7: second setting (pretrained image detector proposals)",
-            [opt.baseline, opt.focus], "fig7_pretrained.png",
-            f"Learning curves of {display_name(opt.focus)} vs {display_name(opt.baseline)} with proposals from "
+            second,
+            out,
+            "Fig. 7: second setting (pretrained image detector proposals)",
+            [opt.baseline, opt.focus],
+            "fig7_pretrained.png",
+            f"Learning curves of {display_name(opt.focus)} vs {display_name(opt.baseline)} with "
+            "proposals from "
             "the pretrained image detector (Background included): (a) classification, (b) localisation.",
         )
         if second is not run:
@@ -472,9 +580,16 @@ def build_report(run_dir: Path | str, out: Path | str | None = None, options: Re
         else:
             sections.append(sec)
     else:
-        sections.append(Section("Fig. 7: second setting", [
-            "Not in this report: the run's setting is 'perfect'; pass --pretrained-run RUN2 (a run of the "
-            "pretrained setting) or report that run."]))
+        sections.append(
+            Section(
+                "Fig. 7: second setting",
+                [
+                    "Not in this report: the run's setting is 'perfect'; pass --pretrained-run RUN2 "
+                    "(a run of the "
+                    "pretrained setting) or report that run."
+                ],
+            )
+        )
     recall = run.recall if run.recall is not None else (pretrained.recall if pretrained is not None else None)
     where = str(run.path) + (f" or {pretrained.path}" if pretrained is not None else "")
     sections.append(_recall_section(recall, out, where))

@@ -82,18 +82,23 @@ class SparsificationCurve:
         return float(np.mean(np.abs(self.curve - self.oracle)) / e0) if e0 > 0 else float("nan")
 
 
-def sparsification(uncertainty: np.ndarray, error: np.ndarray, fractions: np.ndarray | None = None) -> SparsificationCurve:
+def sparsification(
+    uncertainty: np.ndarray, error: np.ndarray, fractions: np.ndarray | None = None
+) -> SparsificationCurve:
     """Error curve and oracle of per-sample ``uncertainty`` (N,) and ``error`` (N,)."""
     uncertainty = np.asarray(uncertainty, np.float64)
     error = np.asarray(error, np.float64)
     if uncertainty.shape != error.shape or uncertainty.ndim != 1:
         raise ValueError(f"uncertainty and error must both be (N,), got {uncertainty.shape}, {error.shape}")
     f = default_fractions() if fractions is None else np.asarray(fractions, float)
-    return SparsificationCurve(f, remove_and_average(uncertainty, error, f), remove_and_average(error, error, f))
+    return SparsificationCurve(
+        f, remove_and_average(uncertainty, error, f), remove_and_average(error, error, f)
+    )
 
 
-def sparsification_from_probs(probs: np.ndarray, labels: np.ndarray,
-                              fractions: np.ndarray | None = None) -> SparsificationCurve:
+def sparsification_from_probs(
+    probs: np.ndarray, labels: np.ndarray, fractions: np.ndarray | None = None
+) -> SparsificationCurve:
     """Sparsification of a prediction probs (N, C): uncertainty = entropy, error = cross-entropy."""
     return sparsification(entropy(probs), cross_entropy(probs, labels), fractions)
 
@@ -108,7 +113,9 @@ class SparsificationSeries:
     error_sum_normalised: np.ndarray
 
 
-def sparsification_series(run: Run, strategy: str, fractions: np.ndarray | None = None) -> SparsificationSeries:
+def sparsification_series(
+    run: Run, strategy: str, fractions: np.ndarray | None = None
+) -> SparsificationSeries:
     """The error sum at every finished step of every repeat of ``strategy``."""
     ledgers = run.ledgers.get(strategy, [])
     steps = sorted({s for led in ledgers for s in led.finished_steps()})
@@ -128,7 +135,9 @@ def sparsification_series(run: Run, strategy: str, fractions: np.ndarray | None 
     return SparsificationSeries(strategy, np.array(steps, np.int64), es, en)
 
 
-def mean_curve_at(run: Run, strategy: str, step: int, fractions: np.ndarray | None = None) -> tuple[SparsificationCurve, int] | None:
+def mean_curve_at(
+    run: Run, strategy: str, step: int, fractions: np.ndarray | None = None
+) -> tuple[SparsificationCurve, int] | None:
     """Curve and oracle at ``step`` averaged over the repeats that finished it; (curve, n_repeats)."""
     curves = []
     for led in run.ledgers.get(strategy, []):
@@ -140,6 +149,8 @@ def mean_curve_at(run: Run, strategy: str, step: int, fractions: np.ndarray | No
         return None
     f = curves[0].fractions
     return (
-        SparsificationCurve(f, np.mean([c.curve for c in curves], axis=0), np.mean([c.oracle for c in curves], axis=0)),
+        SparsificationCurve(
+            f, np.mean([c.curve for c in curves], axis=0), np.mean([c.oracle for c in curves], axis=0)
+        ),
         len(curves),
     )

@@ -34,7 +34,9 @@ LOC_LEVELS: tuple[float, ...] = (0.75, 0.30, 0.15, 0.05)
 RULES = ("stay", "first")
 
 
-def samples_to_reach(n_labelled: np.ndarray, error: np.ndarray, level: float, rule: str = "stay") -> float | None:
+def samples_to_reach(
+    n_labelled: np.ndarray, error: np.ndarray, level: float, rule: str = "stay"
+) -> float | None:
     """Labelled count at which ``error`` (T,) first gets (``"first"``) or stays (``"stay"``) <= ``level``.
 
     ``n_labelled`` (T,) increasing. NaN errors count as not within. Returns None if never reached.
@@ -119,8 +121,9 @@ def _saving(n_base: float | None, base_max: float, n: float | None) -> tuple[flo
     return 100.0 * (n_base - n) / n_base, False
 
 
-def crossings_for(curve: Curve, task: str, full: float, levels: Sequence[float], rule: str = "stay",
-                  two_sided: bool = False) -> list[Crossing]:
+def crossings_for(
+    curve: Curve, task: str, full: float, levels: Sequence[float], rule: str = "stay", two_sided: bool = False
+) -> list[Crossing]:
     """Crossings of one strategy's curve (accuracy for ``cls``, mse for ``loc``) at ``levels``."""
     c = curve.restrict(curve.complete)
     n = c.n_labelled
@@ -136,7 +139,9 @@ def crossings_for(curve: Curve, task: str, full: float, levels: Sequence[float],
             e = relative_error(curve.values[i, ok], task, full, two_sided)
             per.append(samples_to_reach(curve.n_labelled[ok], e, lv, rule) if ok.any() else None)
         last = n.size > 0 and n_mean is not None and n_mean == float(n[-1])
-        out.append(Crossing(curve.strategy, task, float(lv), n_mean, tuple(per), n_max, at_last_step=bool(last)))
+        out.append(
+            Crossing(curve.strategy, task, float(lv), n_mean, tuple(per), n_max, at_last_step=bool(last))
+        )
     return out
 
 
@@ -154,8 +159,14 @@ class TableOne:
     baseline: str | None
 
 
-def table_one(run: Run, cls_levels: Sequence[float] = CLS_LEVELS, loc_levels: Sequence[float] = LOC_LEVELS,
-              rule: str = "stay", two_sided: bool = False, baseline: str = "random") -> TableOne:
+def table_one(
+    run: Run,
+    cls_levels: Sequence[float] = CLS_LEVELS,
+    loc_levels: Sequence[float] = LOC_LEVELS,
+    rule: str = "stay",
+    two_sided: bool = False,
+    baseline: str = "random",
+) -> TableOne:
     """Compute Table I of ``run`` (needs ``RUN/full/metrics.json`` with ``accuracy`` and ``mse``)."""
     if run.full_metrics is None:
         raise ValueError(f"{run.path}/full/metrics.json is missing: Table I needs the fully trained network")
@@ -179,8 +190,19 @@ def table_one(run: Run, cls_levels: Sequence[float] = CLS_LEVELS, loc_levels: Se
             new = []
             for cell, bcell in zip(row, cells[base]):
                 sv, bound = _saving(bcell.n_mean, bcell.n_max, cell.n_mean)
-                new.append(Crossing(cell.strategy, cell.task, cell.level, cell.n_mean, cell.n_repeats,
-                                    cell.n_max, sv, bound, cell.at_last_step))
+                new.append(
+                    Crossing(
+                        cell.strategy,
+                        cell.task,
+                        cell.level,
+                        cell.n_mean,
+                        cell.n_repeats,
+                        cell.n_max,
+                        sv,
+                        bound,
+                        cell.at_last_step,
+                    )
+                )
             cells[s] = new
     return TableOne(cells, tuple(cls_levels), tuple(loc_levels), rule, two_sided, acc_full, mse_full, base)
 
@@ -204,9 +226,11 @@ def _pct(lv: float) -> str:
 
 def table_one_markdown(t: TableOne, per_repeat: bool = False) -> str:
     """Table I as Markdown in the paper's layout; ``per_repeat`` adds each repeat's crossing."""
-    head = ["Relative error to the full-trained network"] + [f"cls {_pct(v)}" for v in t.cls_levels] + [
-        f"loc {_pct(v)}" for v in t.loc_levels
-    ]
+    head = (
+        ["Relative error to the full-trained network"]
+        + [f"cls {_pct(v)}" for v in t.cls_levels]
+        + [f"loc {_pct(v)}" for v in t.loc_levels]
+    )
     lines = [
         "| " + " | ".join(head) + " |",
         "|" + "|".join(["---"] + [":---:"] * (len(head) - 1)) + "|",
@@ -292,8 +316,13 @@ def table_two_rows(recall: dict) -> list[dict[str, object]]:
     classes = recall.get("classes")
     if not isinstance(classes, dict) or not classes:
         raise ValueError("recall JSON has no 'classes' object")
-    measures = [("recall", "Recall"), ("precision", "Precision"), ("mean_best_iou", "Mean best IoU"),
-                ("n_gt", "Ground-truth objects"), ("n_proposals", "Proposals")]
+    measures = [
+        ("recall", "Recall"),
+        ("precision", "Precision"),
+        ("mean_best_iou", "Mean best IoU"),
+        ("n_gt", "Ground-truth objects"),
+        ("n_proposals", "Proposals"),
+    ]
     rows = []
     for key, label in measures:
         if not any(key in v for v in classes.values() if isinstance(v, dict)):
@@ -301,6 +330,8 @@ def table_two_rows(recall: dict) -> list[dict[str, object]]:
         r: dict[str, object] = {"": label}
         for name, v in classes.items():
             x = v.get(key) if isinstance(v, dict) else None
-            r[name] = "" if x is None else (round(float(x), 3) if key not in ("n_gt", "n_proposals") else int(x))
+            r[name] = (
+                "" if x is None else (round(float(x), 3) if key not in ("n_gt", "n_proposals") else int(x))
+            )
         rows.append(r)
     return rows
