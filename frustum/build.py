@@ -1,0 +1,185 @@
+"""One frame + its proposals -> labelled samples (maps, raw targets, labels, table rows, counts).
+
+Targets are kept raw here (metres: w, l, h and d, the Euclidean distance from the **velodyne origin**
+to the object's 3D box centroid) and divided by the store's normalisers when the store is written,
+because the "max" normaliser rule needs every frame first.
+
+Classes: the "perfect" setting uses the five paper classes (`kitti.PAPER_CLASSES`) and no Background;
+"pretrained" uses ("Small Vehicle", "Human", "Background"), and objects of the other paper classes
+count as Background (paper Sec. IV-C). See `proposals.matching` for the labelling rules.
+
+Labelled objects whose 3D centroid is not in front of the camera (rectified z <= min_depth) cannot be
+seen in the image: they are left out of the matching (counted ``gt_behind_camera``).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from frustum.config import ExtractConfig
+from frustum.extract import extract_frame
+from frustum.store import TABLE_DTYPE, empty_table
+from kitti import BACKGROUND, PAPER_CLASSES, Boxes2D, Frame
+from proposals.matching import KIND_NAMES, assign_labels
+
+PRETRAINED_CLASSES: tuple[str, ...] = ("Small Vehicle", "Human", BACKGROUND)
+
+
+def class_setup(setting: str) -> tuple[tuple[str, ...], str | None]:
+    """(class names, Background name or None) of a setting."""
+    if setting == "perfect":
+        return PAPER_CLASSES, None
+    if setting == "pretrained":
+        return PRETRAINED_CLASSES, BACKGROUND
+    raise ValueError(f"unknown setting {setting!r}; known: perfect, pretrained")
+
+
+@dataclass
+class FrameSamples:
+    """The samples of one frame. maps: (k,2,S,S) float16; raw: (k,4) float64 w, l, h, d metres (NaN
+    rows for Background); labels: (k,) int64; table: (k,) TABLE_DTYPE; counts: counters of this frame;
+    gt_dims: (m,4) w, l, h, d of every labelled object in front of the camera (for the "max" rule)."""
+
+    maps: np.ndarray
+    raw: np.ndarray
+    labels: np.ndarray
+    table: np.ndarray
+    counts: Counter
+    gt_dims: np.ndarray
+
+
+def object_dims(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
+    """((m,4) w, l, h, d in metres, (m,) bool in front) of the frame's labelled objects.
+
+    d: Euclidean distance from the velodyne origin to the 3D centroid (Labels.centers_rect taken to the
+    velodyne frame with calib.rect_to_velo)."""
+    labels = frame.labels
+    if labels is None or len(labels) == 0:
+        return np.zeros((0, 4)), np.zeros(0, dtype=bool)
+    centres = labels.centers_rect
+    d = np.linalg.norm(frame.calib.rect_to_velo(centres), axis=1)
+    dims = np.stack([labels.hwl[:, 1], labels.hwl[:, 2], labels.hwl[:, 0], d], axis=1)
+    return dims, centres[:, 2]
+
+
+def frame_samples(
+    frame: Frame, boxes: Boxes2D, source_name: str, cfg: ExtractConfig, role: str
+) -> FrameSamples:
+    """Extract, label and describe the proposals `boxes` of `frame` (which must have labels).
+
+    Drops, in this order and each counted: zero-size boxes (after clipping), proposals the labelling
+    leaves out (ignored IoU band, DontCare, unmatched), samples with n_points < cfg.min_points."""
+    if frame.labels is None:
+        raise ValueError(f"frame {frame.id}: has no labels (label_2); extract needs them to label samples")
+    labels = frame.labels
+    class_names, background = class_setup(cfg.setting)
+    counts: Counter = Counter()
+    dims, z = object_dims(frame)
+    front = np.flatnonzero(z > cfg.frustum.min_depth)
+    counts["gt_objects"] += len(labels)
+    counts["gt_behind_camera"] += len(labels) - len(front)
+
+    maps, info = extract_frame(frame, boxes, cfg.frustum)
+    clipped = np.stack([info["x1"], info["y1"], info["x2"], info["y2"]], axis=1)
+    counts["proposals"] += len(boxes)
+    zero = info["zero_size"]
+    counts["zero_size"] += int(zero.sum())
+
+    paper = labels.paper_classes
+    a = assign_labels(
+        clipped,
+        labels.box2d[front],
+        paper[front],
+        class_names,
+        background=background,
+        dontcare=labels.dontcare,
+        role=role,
+        pos_iou=cfg.mining.pos_iou,
+        neg_iou=cfg.mining.neg_iou,
+        dontcare_frac=cfg.mining.dontcare_frac,
+    )
+    live = ~zero
+    for k, name in enumerate(KIND_NAMES):
+        counts[name] += int(((a.kind == k) & live).sum())
+    if background is not None:
+        bg_other = live & (a.labels == class_names.index(background)) & (a.iou >= cfg.mining.pos_iou)
+        counts["background_other_class"] += int(bg_other.sum())
+    keep = a.keep & live
+    few = keep & (info["n_points"] < cfg.min_points)
+    counts["min_points"] += int(few.sum())
+    keep &= ~few
+    idx = np.flatnonzero(keep)
+    counts["samples"] += len(idx)
+    counts["empty"] += int(info["empty"][idx].sum())
+
+    gt = np.where(a.gt_index >= 0, front[np.maximum(a.gt_index, 0)], -1)[idx]
+    lab = a.labels[idx]
+    for i, c in enumerate(class_names):
+        counts[f"class:{c}"] += int((lab == i).sum())
+    is_obj = lab != (class_names.index(background) if background is not None else -1)
+    raw = np.full((len(idx), 4), np.nan)
+    raw[is_obj] = dims[gt[is_obj]]
+
+    table = empty_table(len(idx))
+    table["frame_id"] = frame.id
+    table["x1"], table["y1"], table["x2"], table["y2"] = clipped[idx].T
+    table["source"] = source_name
+    table["score"] = boxes.scores[idx]
+    table["iou"] = a.iou[idx]
+    table["gt_index"] = gt
+    has = gt >= 0
+    if has.any():
+        table["gt_class"][has] = paper[gt[has]].astype(str)
+        table["kitti_type"][has] = labels.type[gt[has]].astype(str)
+        table["difficulty"][has] = labels.difficulty[gt[has]]
+    table["n_points"] = info["n_points"][idx]
+    table["empty"] = info["empty"][idx]
+    table["distance"] = raw[:, 3]
+    return FrameSamples(
+        maps=maps[idx].astype(np.float16),
+        raw=raw,
+        labels=lab.astype(np.int64),
+        table=table,
+        counts=counts,
+        gt_dims=dims[front],
+    )
+
+
+def normalise_targets(raw: np.ndarray, normalisers: dict[str, float]) -> np.ndarray:
+    """(N,4) raw w, l, h, d metres (NaN rows = Background) -> (N,4) float32 targets, zeros for
+    Background."""
+    scale = np.array([normalisers[k] for k in ("w_max", "l_max", "h_max", "d_max")])
+    t = np.asarray(raw, dtype=np.float64) / scale
+    return np.nan_to_num(t, nan=0.0).astype(np.float32)
+
+
+def max_normalisers(gt_dims: np.ndarray) -> dict[str, float]:
+    """The "max" rule: the largest w, l, h, d (metres) of the labelled objects, rounded up to 0.5 m."""
+    if len(gt_dims) == 0:
+        raise ValueError("normalisers 'max': the extracted frames hold no labelled object in front")
+    m = np.ceil(np.asarray(gt_dims).max(axis=0) * 2.0) / 2.0
+    return {k: float(max(v, 0.5)) for k, v in zip(("w_max", "l_max", "h_max", "d_max"), m)}
+
+
+def summarise_counts(counts: Counter, class_names: tuple[str, ...]) -> dict[str, Any]:
+    """Counters -> the meta.json ``counts`` dict (per-class counts nested)."""
+    out: dict[str, Any] = {k: int(v) for k, v in counts.items() if not k.startswith("class:")}
+    out["per_class"] = {c: int(counts.get(f"class:{c}", 0)) for c in class_names}
+    return out
+
+
+__all__ = [
+    "PRETRAINED_CLASSES",
+    "TABLE_DTYPE",
+    "FrameSamples",
+    "class_setup",
+    "frame_samples",
+    "max_normalisers",
+    "normalise_targets",
+    "object_dims",
+    "summarise_counts",
+]

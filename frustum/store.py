@@ -1,0 +1,307 @@
+"""The frustum sample store: one folder the active-learning loop trains from (never re-reading frames).
+
+Layout (docs/contracts.md, section frustum/):
+
+- ``maps.npy``: (N, 2, S, S) float16; channel 0 depth / depth_max (0 = empty pixel), 1 intensity.
+  Memory-mapped on read.
+- ``targets.npy``: (N, 4) float32 (w/w_max, l/l_max, h/h_max, d/d_max); zeros for Background.
+- ``labels.npy``: (N,) int64 ids into ``meta["class_names"]``.
+- ``table.npy``: structured array, one row a sample (`TABLE_DTYPE`).
+- ``meta.json``: class names, background index, setting, split, size, context, normalisers, counts,
+  resolved config, frustal version.
+
+Atomic writes: everything goes into a hidden temporary folder beside the target
+(``.NAME.tmp-PID``), each file is fsynced, ``meta.json`` is written last, and the folder is renamed
+onto the target with `os.replace`. A killed writer leaves only the temporary folder, which
+`open_store` never looks at (and the next writer removes when its process is gone). Replacing an
+existing store (``overwrite=True``) first renames the old one aside, so no reader ever sees a mixture.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+TABLE_DTYPE = np.dtype(
+    [
+        ("frame_id", "U16"),
+        ("x1", "f8"),
+        ("y1", "f8"),
+        ("x2", "f8"),
+        ("y2", "f8"),
+        ("source", "U32"),
+        ("score", "f8"),
+        ("iou", "f8"),
+        ("gt_index", "i8"),
+        ("gt_class", "U16"),
+        ("kitti_type", "U16"),
+        ("difficulty", "i8"),
+        ("n_points", "i8"),
+        ("empty", "?"),
+        ("distance", "f8"),
+    ]
+)
+"""One row a sample. Box: the unpadded proposal clipped to the image (pixels). iou / gt_index /
+gt_class / kitti_type / difficulty: the best-overlapping labelled object (0 / -1 / "" / "" / -1 when none
+overlaps; difficulty -1 is also KITTI's "ignored"). n_points: points in front of the camera projecting
+into [x1,x2) x [y1,y2). empty: no point in the padded box. distance: metres from the velodyne origin to
+the object's 3D centroid, NaN for Background."""
+
+FILES = ("maps.npy", "targets.npy", "labels.npy", "table.npy", "meta.json")
+_HEADER_BYTES = 128  # fixed .npy header length of the streamed maps file (rewritten at the end)
+
+
+@dataclass(frozen=True)
+class SampleStore:
+    """An opened store. maps: (N,2,S,S) float16 (a read-only memmap, or an array for a subset);
+    targets (N,4) float32; labels (N,) int64; table (N,) `TABLE_DTYPE`; meta: the meta.json dict;
+    path: the folder (None for an in-memory subset)."""
+
+    maps: np.ndarray
+    targets: np.ndarray
+    labels: np.ndarray
+    table: np.ndarray
+    meta: dict[str, Any]
+    path: Path | None = None
+
+    def __len__(self) -> int:
+        return int(self.labels.shape[0])
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return tuple(self.meta["class_names"])
+
+    @property
+    def background(self) -> int | None:
+        return self.meta.get("background")
+
+    @property
+    def normalisers(self) -> dict[str, float]:
+        return dict(self.meta["normalisers"])
+
+    @property
+    def size(self) -> int:
+        return int(self.meta["size"])
+
+    def subset(self, indices: np.ndarray | Sequence[int]) -> SampleStore:
+        """The samples at `indices` (ints or a boolean mask), loaded into memory."""
+        idx = np.asarray(indices)
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
+        idx = idx.astype(np.int64).reshape(-1)
+        return SampleStore(
+            maps=np.asarray(self.maps[idx]),
+            targets=self.targets[idx],
+            labels=self.labels[idx],
+            table=self.table[idx],
+            meta=self.meta,
+            path=None,
+        )
+
+
+def open_store(path: str | Path) -> SampleStore:
+    """Open a store folder (maps memory-mapped). A missing folder or file, or arrays whose lengths
+    or shapes disagree with each other or with meta.json, is a ValueError / FileNotFoundError naming
+    the folder and the file."""
+    path = Path(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no sample store here (not a folder)")
+    for name in FILES:
+        if not (path / name).is_file():
+            raise FileNotFoundError(f"{path}: not a complete sample store ({name} is missing)")
+    try:
+        meta = json.loads((path / "meta.json").read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path / 'meta.json'}: not valid JSON ({e})") from None
+    for key in ("class_names", "normalisers", "size"):
+        if key not in meta:
+            raise ValueError(f"{path / 'meta.json'}: key {key!r} is missing")
+    try:
+        maps = np.load(path / "maps.npy", mmap_mode="r")
+        targets = np.load(path / "targets.npy")
+        labels = np.load(path / "labels.npy")
+        table = np.load(path / "table.npy")
+    except ValueError as e:
+        raise ValueError(f"{path}: an array file is damaged ({e})") from None
+    n = len(labels)
+    S = int(meta["size"])
+    checks = [
+        ("maps.npy", maps.shape, (n, 2, S, S)),
+        ("targets.npy", targets.shape, (n, 4)),
+        ("table.npy", table.shape, (n,)),
+    ]
+    for name, got, want in checks:
+        if tuple(got) != want:
+            raise ValueError(f"{path / name}: shape {tuple(got)}, expected {want} (labels.npy has {n})")
+    if len(labels) and (labels.min() < 0 or labels.max() >= len(meta["class_names"])):
+        raise ValueError(f"{path / 'labels.npy'}: ids outside 0..{len(meta['class_names']) - 1}")
+    return SampleStore(maps=maps, targets=targets, labels=labels, table=table, meta=meta, path=path)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
+    """A version 1.0 .npy header padded to exactly `_HEADER_BYTES` (so it can be rewritten in place)."""
+    d = f"{{'descr': {dtype.str!r}, 'fortran_order': False, 'shape': {shape!r}, }}"
+    body_len = _HEADER_BYTES - 10
+    if len(d) + 1 > body_len:
+        raise ValueError(f"npy header too long for shape {shape}")
+    body = d.ljust(body_len - 1) + "\n"
+    return b"\x93NUMPY\x01\x00" + body_len.to_bytes(2, "little") + body.encode("latin1")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class StoreWriter:
+    """Streams samples into a temporary folder beside `path` and renames it onto `path` at `close`.
+
+    ``append_maps`` may be called any number of times ((k,2,S,S) arrays, written as float16 straight
+    to disk, so a KITTI-size store never sits in memory); `close` writes the small arrays and
+    meta.json, fsyncs, and renames. Leaving the ``with`` block by an exception removes the temporary
+    folder. A target that exists is a FileExistsError unless ``overwrite``.
+    """
+
+    def __init__(self, path: str | Path, size: int, overwrite: bool = False) -> None:
+        self.path = Path(path)
+        self.size = int(size)
+        self.overwrite = overwrite
+        if self.path.exists() and not overwrite:
+            raise FileExistsError(f"{self.path}: exists (use --force to replace it)")
+        if self.path.exists() and not self.path.is_dir():
+            raise FileExistsError(f"{self.path}: exists and is not a folder")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._remove_stale_temps()
+        self.tmp = self.path.parent / f".{self.path.name}.tmp-{os.getpid()}"
+        if self.tmp.exists():
+            shutil.rmtree(self.tmp)
+        self.tmp.mkdir()
+        self.n = 0
+        self._maps = open(self.tmp / "maps.npy", "wb")
+        self._maps.write(_npy_header(np.dtype("<f2"), (0, 2, self.size, self.size)))
+        self._closed = False
+
+    def _remove_stale_temps(self) -> None:
+        # Temporary folders of writers that were killed (their process no longer exists).
+        for p in self.path.parent.glob(f".{self.path.name}.tmp-*"):
+            try:
+                pid = int(p.name.rsplit("-", 1)[1])
+            except ValueError:
+                continue
+            if pid != os.getpid() and not _pid_alive(pid):
+                shutil.rmtree(p, ignore_errors=True)
+
+    def append_maps(self, maps: np.ndarray) -> None:
+        """Append (k,2,S,S) maps (any float dtype; stored as float16)."""
+        maps = np.asarray(maps)
+        if maps.ndim != 4 or maps.shape[1:] != (2, self.size, self.size):
+            raise ValueError(f"StoreWriter: maps must be (k,2,{self.size},{self.size}), got {maps.shape}")
+        self._maps.write(np.ascontiguousarray(maps, dtype="<f2").tobytes())
+        self.n += maps.shape[0]
+
+    def close(self, targets: np.ndarray, labels: np.ndarray, table: np.ndarray, meta: dict[str, Any]) -> Path:
+        """Write the remaining files and publish the store; returns its path."""
+        targets = np.asarray(targets, dtype=np.float32).reshape(-1, 4)
+        labels = np.asarray(labels, dtype=np.int64).reshape(-1)
+        table = np.asarray(table)
+        if table.dtype != TABLE_DTYPE:
+            raise ValueError(f"StoreWriter: table dtype {table.dtype}, expected {TABLE_DTYPE}")
+        for name, arr in (("targets", targets), ("labels", labels), ("table", table)):
+            if len(arr) != self.n:
+                raise ValueError(f"StoreWriter: {len(arr)} {name} rows for {self.n} maps")
+        if len(labels) and (labels.min() < 0 or labels.max() >= len(meta["class_names"])):
+            raise ValueError("StoreWriter: label ids outside the class names")
+        meta = dict(meta)
+        meta["size"] = self.size
+        self._maps.seek(0)
+        self._maps.write(_npy_header(np.dtype("<f2"), (self.n, 2, self.size, self.size)))
+        self._maps.flush()
+        os.fsync(self._maps.fileno())
+        self._maps.close()
+        for name, arr in (("targets.npy", targets), ("labels.npy", labels), ("table.npy", table)):
+            np.save(self.tmp / name, arr, allow_pickle=False)
+            _fsync(self.tmp / name)
+        # meta.json last: a folder without it is never a store.
+        (self.tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=False, default=_json))
+        _fsync(self.tmp / "meta.json")
+        old = None
+        if self.path.exists():
+            old = self.path.parent / f".{self.path.name}.old-{os.getpid()}"
+            os.replace(self.path, old)
+        os.replace(self.tmp, self.path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        self._closed = True
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the temporary folder (nothing is published)."""
+        if not self._closed:
+            self._maps.close()
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            self._closed = True
+
+    def __enter__(self) -> StoreWriter:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None or not self._closed:
+            self.abort()
+
+
+def _json(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_store(
+    path: str | Path,
+    maps: np.ndarray,
+    targets: np.ndarray,
+    labels: np.ndarray,
+    table: np.ndarray,
+    meta: dict[str, Any],
+    overwrite: bool = False,
+) -> Path:
+    """Write a whole store atomically (temporary folder + rename). maps (N,2,S,S); see module doc."""
+    maps = np.asarray(maps)
+    if maps.ndim != 4 or maps.shape[1] != 2 or maps.shape[2] != maps.shape[3]:
+        raise ValueError(f"write_store: maps must be (N,2,S,S), got {maps.shape}")
+    with StoreWriter(path, maps.shape[2], overwrite=overwrite) as w:
+        for start in range(0, len(maps), 4096):
+            w.append_maps(maps[start : start + 4096])
+        return w.close(targets, labels, table, meta)
+
+
+def empty_table(n: int = 0) -> np.ndarray:
+    """(n,) table rows with the 'none' values (gt_index -1, difficulty -1, distance NaN)."""
+    t = np.zeros(n, dtype=TABLE_DTYPE)
+    t["gt_index"] = -1
+    t["difficulty"] = -1
+    t["distance"] = np.nan
+    return t
