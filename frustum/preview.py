@@ -47,10 +47,8 @@ def draw_preview(
     fig, axes = plt.subplots(
         nrows, ncols, figsize=(1.6 * ncols + 1.2, 1.7 * nrows), squeeze=False, facecolor="white"
     )
-    depth_cmap = plt.get_cmap("turbo_r").copy()
-    depth_cmap.set_bad("black")
-    gray = plt.get_cmap("gray").copy()
-    gray.set_bad("black")
+    depth_cmap = plt.get_cmap("turbo_r").with_extremes(bad="black")
+    gray = plt.get_cmap("gray").with_extremes(bad="black")
     for r, name in enumerate(names):
         idx = chosen[name]
         for c in range(ncols):
