@@ -494,13 +494,13 @@ def _html(run: Run, sections: list[Section], out: Path, pretrained: Run | None) 
             parts.append(f"<p class='files'>Files: {names}</p>")
     parts.append(
         "<h2>Run configuration (run.json)</h2><pre>"
-        + html.escape(json.dumps(run.info, indent=2, sort_keys=True))
+        + html.escape(json.dumps(run.info, indent=2, sort_keys=True), quote=False)
         + "</pre>"
     )
     if run.full_metrics is not None:
         parts.append(
             "<h3>Fully trained network (full/metrics.json)</h3><pre>"
-            + html.escape(json.dumps(run.full_metrics, indent=2))
+            + html.escape(json.dumps(run.full_metrics, indent=2), quote=False)
             + "</pre>"
         )
     parts.append("</body></html>")

@@ -1,0 +1,208 @@
+"""``frustal report`` end to end on fake run folders, and the ledger reader's edge cases."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from eval_fakerun import create_ledger, make_fake_run, npy, write_step
+
+from eval.ledger_io import Ledger, display_name, load_run
+from eval.report import build_report
+from frustal.cli import main
+
+FIGURES = [
+    "fig3_learning_curves.png",
+    "fig4_calibration.png",
+    "fig4_ece.png",
+    "fig5_class_distribution.png",
+    "fig6_sparsification.png",
+    "fig_per_class_accuracy.png",
+]
+TABLES = [
+    "table1.csv",
+    "table1.md",
+    "table1_per_repeat.md",
+    "table2_recall.csv",
+    "table2_recall.md",
+    "calibration.csv",
+    "sparsification.csv",
+    "class_distribution.csv",
+    "fig3_learning_curves.csv",
+]
+
+
+def _embedded_pngs(page: Path) -> list[bytes]:
+    import base64
+
+    txt = page.read_text()
+    return [base64.b64decode(m) for m in re.findall(r"src='data:image/png;base64,([A-Za-z0-9+/=]+)'", txt)]
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_fake_run(
+        tmp_path_factory.mktemp("rep") / "RUN", repeats=2, n_steps=8, n_test=120, n_pool=2500
+    )
+
+
+def test_report_end_to_end(full_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = full_run / "myreport"
+    assert main(["report", str(full_run), "--out", str(out)]) == 0
+    page = Path(capsys.readouterr().out.strip())
+    assert page == out / "report.html" and page.is_file()
+    for f in FIGURES + TABLES + ["report.md", "status.csv"]:
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    pngs = _embedded_pngs(page)
+    assert len(pngs) == len(FIGURES)
+    assert all(p.startswith(b"\x89PNG") for p in pngs)
+    assert sorted(pngs) == sorted((out / f).read_bytes() for f in FIGURES)
+    html = page.read_text()
+    for name in [
+        "Baseline",
+        "Softmax + Entropy",
+        "MC-dropout + Entropy",
+        "MC-dropout + MI",
+        "Ensemble + Entropy",
+        "Ensemble + MI",
+        "Table I",
+        "Table II",
+        "Fig. 4",
+        "Fig. 5",
+        "Fig. 6",
+        "0.917",
+        '"setting"',
+    ]:
+        assert name in html, name
+    assert "src='http" not in html and "<img src='fig" not in html  # self-contained
+    md = (out / "table1.md").read_text()
+    assert md.count("\n") == 2 + 6
+
+
+def test_report_default_out_and_single_repeat(tmp_path: Path) -> None:
+    root = make_fake_run(
+        tmp_path / "RUN",
+        strategies=["random", "softmax-entropy", "ensemble-entropy"],
+        repeats=1,
+        n_steps=4,
+        n_test=60,
+        n_pool=1500,
+        recall=False,
+    )
+    page = build_report(root)
+    assert page == root / "report" / "report.html"
+    html = page.read_text()
+    assert "MC-dropout + Entropy" in html and "Missing strategies" in html  # Fig. 4/6 note
+    assert "no recall.json" in html
+    assert (root / "report" / "fig4_calibration.png").is_file()
+    rows = (root / "report" / "table1.csv").read_text().splitlines()
+    assert rows[0].split(",").count("n_repeat_0") == 1 and "n_repeat_1" not in rows[0]
+
+
+def test_report_missing_step_in_progress_and_no_full(tmp_path: Path) -> None:
+    root = make_fake_run(
+        tmp_path / "RUN",
+        strategies=["random", "ensemble-entropy"],
+        repeats=2,
+        n_steps=5,
+        n_test=60,
+        n_pool=1500,
+        skip_steps={("ensemble-entropy", 1): [2, 4]},
+    )
+    # a step in progress: arrays written but no steps row -> not finished, never read
+    con = create_ledger(root / "ledgers" / "mc-entropy__r0.sqlite", "mc-entropy", 0)
+    write_step(con, 0, 1000, 0.7, 0.02)
+    with con:
+        con.execute(
+            "INSERT INTO arrays VALUES (1, 'test_probs_unc', ?)", (npy(np.zeros((3, 5), np.float32)),)
+        )
+    con.close()
+    led = Ledger(root / "ledgers" / "mc-entropy__r0.sqlite")
+    assert led.finished_steps() == [0] and led.array(1, "test_probs_unc") is None
+    (root / "full" / "metrics.json").unlink()
+    page = build_report(root, tmp_path / "out")
+    html = page.read_text()
+    assert "full/metrics.json" in html and "Skipped" in html
+    status = (tmp_path / "out" / "status.csv").read_text()
+    assert "2, 4" in status  # the missing step is reported
+    assert (tmp_path / "out" / "fig3_learning_curves.png").is_file()
+    assert (tmp_path / "out" / "fig5_class_distribution.png").is_file()
+
+
+def test_report_pretrained_setting_has_fig7(tmp_path: Path) -> None:
+    classes = ["Small Vehicle", "Human", "Background"]
+    root = make_fake_run(
+        tmp_path / "P",
+        strategies=["random", "ensemble-entropy"],
+        repeats=2,
+        n_steps=4,
+        n_test=60,
+        n_pool=1500,
+        setting="pretrained",
+        classes=classes,
+    )
+    page = build_report(root)
+    out = root / "report"
+    assert (out / "fig7_pretrained.png").is_file() and not (out / "fig3_learning_curves.png").exists()
+    assert "Fig. 7" in page.read_text() and "Background" in (out / "class_distribution.csv").read_text()
+    # a perfect run can carry the second setting along
+    perf = make_fake_run(
+        tmp_path / "Q",
+        strategies=["random", "ensemble-entropy"],
+        repeats=1,
+        n_steps=3,
+        n_test=40,
+        n_pool=1000,
+        recall=False,
+        with_arrays=False,
+    )
+    assert main(["report", str(perf), "--pretrained-run", str(root)]) == 0
+    html = (perf / "report" / "report.html").read_text()
+    assert (perf / "report" / "fig7_pretrained.png").is_file() and "0.862" in html
+    assert "no stored test predictions" in html
+
+
+def test_report_errors_are_clear(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["report", str(tmp_path / "nope")]) == 1
+    assert "run folder not found" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["report", str(tmp_path / "empty")]) == 1
+    assert "no ledgers" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    (bad / "ledgers").mkdir(parents=True)
+    (bad / "ledgers" / "random__r0.sqlite").write_text("not sqlite")
+    assert main(["report", str(bad)]) == 1
+    assert "random__r0.sqlite" in capsys.readouterr().err
+
+
+def test_ledger_is_read_only_and_names(full_run: Path, tmp_path: Path) -> None:
+    src = full_run / "ledgers" / "mc-mi__r1.sqlite"
+    copy = tmp_path / "mc-mi__r1.sqlite"
+    shutil.copy(src, copy)
+    before = copy.read_bytes()
+    led = Ledger(copy)
+    assert (led.strategy, led.repeat) == ("mc-mi", 1)
+    assert led.test_labels is not None and led.test_labels.shape == (120,)
+    assert led.array(3, "test_probs_samples").shape == (120, 5, 5)
+    assert led.array(99, "test_probs_unc") is None
+    _, labels, ls = led.pool()
+    assert (ls == 0).sum() > 0 and np.isnan(ls).sum() > 0 and labels.min() >= 0
+    assert copy.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [copy.name]
+    run = load_run(full_run)
+    assert run.class_names[0] == "Small Vehicle" and run.strategies[0] == "random"
+    assert [display_name(s) for s in run.strategies] == [
+        "Baseline",
+        "Softmax + Entropy",
+        "MC-dropout + MI",
+        "MC-dropout + Entropy",
+        "Ensemble + MI",
+        "Ensemble + Entropy",
+    ]
+    assert (
+        display_name("mc-varratio") == "MC-dropout + Variation ratio" and display_name("my-own") == "my-own"
+    )
+    assert json.loads((full_run / "run.json").read_text())["repeats"] == 2
