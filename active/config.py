@@ -1,0 +1,129 @@
+"""The active-learning profile: frozen dataclasses loaded from ``configs/<profile>.yaml``.
+
+Unknown keys are errors (`kitti.config.from_dict`); ``--set section.key=value`` overrides
+(`kitti.config.apply_overrides`). The resolved config is written to ``RUN/run.json`` and every ledger.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from detector.model import NetConfig
+from detector.train import TrainConfig
+from frustum.config import ExtractConfig
+from kitti.config import apply_overrides, from_dict, load_yaml
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+PROFILES = ("smoke", "quick", "paper")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Which samples form the pool, the validation and the test store.
+
+    perfect_split: fractions (pool, val, test) of the ground-truth objects in the first setting (the
+    paper's 31500 / 3000 / 6000). pool_max, val_max, test_max: caps (random subsets, 0 = all) to scale a
+    profile down. max_frames: use at most this many frames of the dataset (0 = all). split_seed: the seed of
+    the random split and the caps. pretrained_source: proposal source spec of the second setting.
+    train_split / test_split: frame splits (ImageSets) of the second setting (pool from train, test from
+    val, as in the paper); pretrained_val_fraction: share of the train-split samples held out (by frame)
+    for early stopping in the second setting.
+    """
+
+    perfect_split: tuple[float, ...] = (31500 / 40500, 3000 / 40500, 6000 / 40500)
+    pool_max: int = 0
+    val_max: int = 0
+    test_max: int = 0
+    max_frames: int = 0
+    split_seed: int = 0
+    pretrained_source: str = "pretrained"
+    train_split: str = "train"
+    test_split: str = "val"
+    pretrained_val_fraction: float = 0.1
+
+    def __post_init__(self) -> None:
+        if len(self.perfect_split) != 3 or any(f < 0 for f in self.perfect_split):
+            raise ValueError(f"data.perfect_split must be 3 non-negative fractions, got {self.perfect_split}")
+        if sum(self.perfect_split) > 1.0 + 1e-9:
+            raise ValueError(f"data.perfect_split sums to {sum(self.perfect_split)} > 1")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Alg. 1. initial_per_class: class-balanced random initial set (per class; fewer if a class has fewer).
+    query_size: k samples queried per step. steps: K query steps after step 0. target_accuracy: stop early
+    once the fair test accuracy reaches it (0 = off). mc_samples: T. ensemble_members: E.
+    ensemble_strategy: how `detector.train.train_ensemble` trains members ("sequential" inside a grid worker,
+    "auto"/"processes" to use the cores for one run). warm_start: fine-tune the previous step's networks
+    instead of retraining from scratch (the paper's future work). seed: base seed; repeat r uses
+    seed + 1000 r. keep_checkpoints: "last" (only the newest step's networks stay on disk) or "all".
+    full_reference: train the fully trained reference on the whole pool (RUN/full/metrics.json).
+    """
+
+    initial_per_class: int = 200
+    query_size: int = 200
+    steps: int = 60
+    target_accuracy: float = 0.0
+    mc_samples: int = 20
+    ensemble_members: int = 5
+    ensemble_strategy: str = "sequential"
+    warm_start: bool = False
+    seed: int = 0
+    keep_checkpoints: str = "last"
+    full_reference: bool = True
+
+    def __post_init__(self) -> None:
+        if self.initial_per_class < 1 or self.query_size < 1 or self.steps < 0:
+            raise ValueError(f"loop: initial_per_class, query_size >= 1 and steps >= 0 ({self})")
+        if self.keep_checkpoints not in ("last", "all"):
+            raise ValueError(f"loop.keep_checkpoints: {self.keep_checkpoints!r} not in last, all")
+
+
+@dataclass(frozen=True)
+class ActiveConfig:
+    """A profile. ``net.size`` follows ``extract.frustum.size`` and ``net.num_classes`` the pool store."""
+
+    data: DataConfig = field(default_factory=DataConfig)
+    extract: ExtractConfig = field(default_factory=ExtractConfig)
+    net: NetConfig = field(default_factory=NetConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    workers: int = 1
+
+
+def profile_path(profile: str) -> Path:
+    p = Path(profile)
+    if p.suffix in (".yaml", ".yml") and p.is_file():
+        return p
+    path = CONFIG_DIR / f"{profile}.yaml"
+    if not path.is_file():
+        raise ValueError(
+            f"unknown profile {profile!r}: no {path}; known: {', '.join(PROFILES)} or a YAML path"
+        )
+    return path
+
+
+def load_config(profile: str, overrides: list[str] | None = None) -> ActiveConfig:
+    """Profile name (or YAML path) + ``key=value`` overrides -> `ActiveConfig` (errors name the key)."""
+    path = profile_path(profile)
+    data = apply_overrides(load_yaml(path), list(overrides or []))
+    cfg = from_dict(ActiveConfig, data, where=str(path))
+    return consistent(cfg)
+
+
+def consistent(cfg: ActiveConfig, num_classes: int | None = None, setting: str | None = None) -> ActiveConfig:
+    """Tie the network to the maps (size) and the store (classes), and the extraction to the setting."""
+    net = dataclasses.replace(
+        cfg.net,
+        size=cfg.extract.frustum.size,
+        num_classes=cfg.net.num_classes if num_classes is None else int(num_classes),
+    )
+    extract = cfg.extract if setting is None else dataclasses.replace(cfg.extract, setting=setting)
+    return dataclasses.replace(cfg, net=net, extract=extract)
+
+
+def to_dict(cfg: ActiveConfig) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)

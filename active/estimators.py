@@ -1,0 +1,307 @@
+"""Uncertainty estimators: trained networks -> predictive samples ``probs`` (N, C, S).
+
+One contract for all (as in baal): `Estimator.predict_samples(maps) -> probs (N, C, S)` float32, with
+``probs[n, :, s]`` a softmax distribution over the C classes and S the stochastic samples:
+
+- ``softmax``: one network, one deterministic pass, S = 1.
+- ``mc``: MC-dropout (Gal & Ghahramani 2016), one network, S = T passes with dropout active at the training
+  rate. The dropout layers sit after the convolutional trunk (``FrustumNet.trunk``: convs + pool + FC1), so
+  the trunk runs once per sample and only the head is sampled T times (`mc_dropout_probs`).
+- ``ensemble``: a deep ensemble (Lakshminarayanan et al. 2017), S = E networks of the same architecture with
+  different random initialisation (and data order), trained by `detector.train.train_ensemble`.
+
+`Estimator.predict_fair(maps)` is the paper's fair evaluation protocol (Sec. IV-A): MC-dropout nets are
+evaluated with one pass without dropout, ensembles with one member (member 0), a softmax net as it is.
+``maps`` is (N, 2, S_map, S_map), float16 or float32, numpy (memmap fine) or torch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from active.registry import Registry
+
+DEFAULT_BATCH = 512
+
+
+def _batches(maps: Any, batch_size: int):
+    for i in range(0, len(maps), batch_size):
+        x = maps[i : i + batch_size]
+        if isinstance(x, torch.Tensor):
+            yield i, x.float()
+        else:
+            yield i, torch.from_numpy(np.ascontiguousarray(np.asarray(x, dtype=np.float32)))
+
+
+def _mask_seed(seed: int, batch_index: int, t: int, t_total: int) -> int:
+    # One torch seed per (batch, pass): the dropout masks of pass t on batch b are fixed by (seed, b, t),
+    # so the cached and the naive computations draw exactly the same masks.
+    return (int(seed) * 1_000_003 + batch_index * t_total + t) % (2**63 - 1)
+
+
+@torch.inference_mode()
+def mc_dropout_probs(
+    model: Any, maps: Any, T: int, seed: int = 0, batch_size: int = DEFAULT_BATCH, cache_trunk: bool = True
+) -> np.ndarray:
+    """MC-dropout samples (N, C, T) float32 of a `FrustumNet`-like model (``trunk(x)``, ``head(f, mc)``).
+
+    cache_trunk=True: trunk once per batch, the dropout head T times (the estimator). False: T full passes
+    ``head(trunk(x), mc=True)``, the naive reference -- same masks (seeded per batch and pass), same output.
+    Torch's global RNG is restored afterwards.
+    """
+    if T < 1:
+        raise ValueError(f"MC-dropout needs T >= 1 passes, got {T}")
+    was_training = model.training
+    model.eval()
+    out: list[np.ndarray] = []
+    try:
+        with torch.random.fork_rng(devices=[]):
+            for b, (_, x) in enumerate(_batches(maps, batch_size)):
+                f = model.trunk(x) if cache_trunk else None
+                samples = []
+                for t in range(T):
+                    torch.manual_seed(_mask_seed(seed, b, t, T))
+                    logits, _ = model.head(f if cache_trunk else model.trunk(x), mc=True)
+                    samples.append(torch.softmax(logits.float(), dim=1))
+                out.append(torch.stack(samples, dim=2).numpy())
+    finally:
+        model.train(was_training)
+    if not out:
+        c = model.cfg.num_classes
+        return np.zeros((0, c, T), np.float32)
+    return np.concatenate(out).astype(np.float32, copy=False)
+
+
+@torch.inference_mode()
+def deterministic_pass(
+    model: Any, maps: Any, batch_size: int = DEFAULT_BATCH
+) -> tuple[np.ndarray, np.ndarray]:
+    """One pass without dropout: (probs (N, C), boxes (N, 4) normalised t), float32."""
+    was_training = model.training
+    model.eval()
+    probs, boxes = [], []
+    try:
+        for _, x in _batches(maps, batch_size):
+            logits, box = model.head(model.trunk(x), mc=False)
+            probs.append(torch.softmax(logits.float(), dim=1).numpy())
+            boxes.append(box.float().numpy())
+    finally:
+        model.train(was_training)
+    c = model.cfg.num_classes
+    if not probs:
+        return np.zeros((0, c), np.float32), np.zeros((0, 4), np.float32)
+    return np.concatenate(probs).astype(np.float32), np.concatenate(boxes).astype(np.float32)
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass
+class Prediction:
+    """An estimator's view of a sample set.
+
+    fair_probs (N, C), fair_boxes (N, 4): the fair evaluation; samples (N, C, S): the estimator's samples;
+    mean_probs (N, C): their mean; extra_probs/extra_boxes: the ensemble's averaged prediction (None else).
+    """
+
+    fair_probs: np.ndarray
+    fair_boxes: np.ndarray
+    samples: np.ndarray
+    extra_probs: np.ndarray | None = None
+    extra_boxes: np.ndarray | None = None
+
+    @property
+    def mean_probs(self) -> np.ndarray:
+        return self.samples.mean(axis=2).astype(np.float32)
+
+
+@dataclass
+class Estimator:
+    """Base: holds the trained network(s). Subclasses set ``kind`` and implement `fit`/`predict_samples`.
+
+    net_cfg: `detector.model.NetConfig`; train_cfg: `detector.train.TrainConfig`.
+    """
+
+    net_cfg: Any
+    train_cfg: Any
+    models: list[Any] = field(default_factory=list)
+    kind: str = "base"
+
+    @property
+    def n_networks(self) -> int:
+        return 1
+
+    def member_seeds(self, seed: int) -> list[int]:
+        return [int(seed) + 7 * e for e in range(self.n_networks)]
+
+    def fit(
+        self, train: Any, val: Any, seed: int, init_states: Sequence[dict] | None = None
+    ) -> dict[str, Any]:
+        """Train from scratch (or from ``init_states``, one per network: warm start). Returns timings."""
+        from detector.train import train_network
+
+        self.models = []
+        hists = []
+        for e, s in enumerate(self.member_seeds(seed)):
+            init = None if init_states is None else init_states[e]
+            m, h = train_network(train, val, self.net_cfg, self.train_cfg, seed=s, init_state=init)
+            self.models.append(m)
+            hists.append(h)
+        return {"histories": hists}
+
+    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+        raise NotImplementedError
+
+    def predict_fair(self, maps: Any) -> tuple[np.ndarray, np.ndarray]:
+        self._check_fitted()
+        return deterministic_pass(self.models[0], maps)
+
+    def predict(self, maps: Any, seed: int = 0) -> Prediction:
+        fp, fb = self.predict_fair(maps)
+        return Prediction(fp, fb, self.predict_samples(maps, seed=seed))
+
+    def _check_fitted(self) -> None:
+        if len(self.models) != self.n_networks:
+            raise RuntimeError(
+                f"{self.kind} estimator: {len(self.models)} networks, expected {self.n_networks}"
+            )
+
+    def states(self) -> list[dict[str, torch.Tensor]]:
+        return [{k: v.detach().clone() for k, v in m.state_dict().items()} for m in self.models]
+
+    def save(self, folder: str | Path, meta: dict[str, Any]) -> str:
+        """Write one checkpoint a network (``member_<e>.pt``); returns the checkpoint hash for the ledger
+        (the sha256 of the file for one network, ``sha0,sha1,...`` for an ensemble)."""
+        from detector.checkpoint import save_checkpoint
+
+        self._check_fitted()
+        folder = Path(folder)
+        shas = []
+        for e, m in enumerate(self.models):
+            p = folder / f"member_{e}.pt"
+            save_checkpoint(p, m, self.net_cfg, meta)
+            shas.append(file_sha256(p))
+        return ",".join(shas)
+
+    def load(self, folder: str | Path, expect_sha: str | None = None) -> None:
+        """Load the networks written by `save`; ValueError if a file's hash differs from ``expect_sha``."""
+        from detector.checkpoint import load_checkpoint
+
+        folder = Path(folder)
+        paths = [folder / f"member_{e}.pt" for e in range(self.n_networks)]
+        shas = [file_sha256(p) if p.is_file() else "" for p in paths]
+        if expect_sha is not None and ",".join(shas) != expect_sha:
+            raise ValueError(f"{folder}: checkpoint hashes differ from the ledger's")
+        self.models = [load_checkpoint(p)[0] for p in paths]
+
+
+class SoftmaxEstimator(Estimator):
+    """One network; S = 1 (its softmax)."""
+
+    def __init__(self, net_cfg: Any, train_cfg: Any, **_: Any) -> None:
+        super().__init__(net_cfg, train_cfg, kind="softmax")
+
+    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+        self._check_fitted()
+        return deterministic_pass(self.models[0], maps)[0][:, :, None]
+
+
+class MCDropoutEstimator(Estimator):
+    """One network; S = T dropout passes of the head on a cached trunk (rate = the network's dropout)."""
+
+    def __init__(self, net_cfg: Any, train_cfg: Any, mc_samples: int = 20, **_: Any) -> None:
+        super().__init__(net_cfg, train_cfg, kind="mc")
+        if mc_samples < 2:
+            raise ValueError(f"MC-dropout needs mc_samples >= 2, got {mc_samples}")
+        if not getattr(net_cfg, "dropout", 0.0) > 0:
+            raise ValueError("MC-dropout needs a network with dropout > 0")
+        self.T = int(mc_samples)
+
+    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+        self._check_fitted()
+        return mc_dropout_probs(self.models[0], maps, self.T, seed=seed)
+
+
+class EnsembleEstimator(Estimator):
+    """E networks from different seeds; S = E (each member one deterministic pass). Fair = member 0."""
+
+    def __init__(
+        self,
+        net_cfg: Any,
+        train_cfg: Any,
+        ensemble_members: int = 5,
+        ensemble_strategy: str = "auto",
+        **_: Any,
+    ) -> None:
+        super().__init__(net_cfg, train_cfg, kind="ensemble")
+        if ensemble_members < 2:
+            raise ValueError(f"an ensemble needs >= 2 members, got {ensemble_members}")
+        self.E = int(ensemble_members)
+        self.strategy = ensemble_strategy
+
+    @property
+    def n_networks(self) -> int:
+        return self.E
+
+    def fit(
+        self, train: Any, val: Any, seed: int, init_states: Sequence[dict] | None = None
+    ) -> dict[str, Any]:
+        if init_states is not None:  # warm start: members fine-tune from their own previous weights
+            return super().fit(train, val, seed, init_states)
+        from detector.train import train_ensemble
+
+        models, hists = train_ensemble(
+            train,
+            val,
+            self.net_cfg,
+            self.train_cfg,
+            members=self.E,
+            seeds=self.member_seeds(seed),
+            strategy=self.strategy,
+            return_history=True,
+        )
+        self.models = list(models)
+        return {"histories": hists}
+
+    def _members(self, maps: Any) -> tuple[np.ndarray, np.ndarray]:
+        self._check_fitted()
+        outs = [deterministic_pass(m, maps) for m in self.models]
+        return np.stack([o[0] for o in outs], axis=2), np.stack([o[1] for o in outs], axis=2)
+
+    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+        return self._members(maps)[0]
+
+    def predict(self, maps: Any, seed: int = 0) -> Prediction:
+        probs, boxes = self._members(maps)
+        return Prediction(
+            probs[:, :, 0],
+            boxes[:, :, 0],
+            probs,
+            extra_probs=probs.mean(axis=2).astype(np.float32),
+            extra_boxes=boxes.mean(axis=2).astype(np.float32),
+        )
+
+
+ESTIMATORS: Registry[type[Estimator]] = Registry(
+    "uncertainty estimator", entry_point_group="frustal.estimators"
+)
+ESTIMATORS.register("softmax", SoftmaxEstimator)
+ESTIMATORS.register("mc", MCDropoutEstimator)
+ESTIMATORS.register("ensemble", EnsembleEstimator)
+
+
+def build_estimator(name: str, net_cfg: Any, train_cfg: Any, **options: Any) -> Estimator:
+    """An untrained estimator ``name`` (registry) with ``options`` (mc_samples, ensemble_members, ...)."""
+    return ESTIMATORS.get(name)(net_cfg, train_cfg, **options)

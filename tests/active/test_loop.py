@@ -1,0 +1,156 @@
+"""The loop end to end on tiny stores (seconds): steps, labels, arrays, resume, warm start."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from active.config import ActiveConfig, LoopConfig, consistent
+from active.ledger import Ledger
+from active.loop import ActiveRun, balanced_initial_set, ledger_path
+from detector.model import NetConfig
+from detector.train import TrainConfig
+from frustum.config import ExtractConfig, FrustumConfig
+
+
+def tiny_config(**loop) -> ActiveConfig:
+    base = dict(initial_per_class=8, query_size=16, steps=3, mc_samples=4, ensemble_members=2)
+    base.update(loop)
+    cfg = ActiveConfig(
+        extract=ExtractConfig(frustum=FrustumConfig(size=12, context=1)),
+        net=NetConfig(size=12, num_classes=3, channels=4, pool_out=4, fc=16, n_fc=3, dropout=0.5),
+        train=TrainConfig(epochs=3, batch_size=16, patience=0),
+        loop=LoopConfig(**base),
+    )
+    return consistent(cfg, num_classes=3)
+
+
+def test_balanced_initial_set():
+    labels = np.array([0] * 50 + [1] * 30 + [2] * 5)
+    s = balanced_initial_set(labels, 10, seed=0)
+    assert np.bincount(labels[s]).tolist() == [10, 10, 5]
+    assert len(np.unique(s)) == len(s)
+    np.testing.assert_array_equal(s, balanced_initial_set(labels, 10, seed=0))
+    assert not np.array_equal(s, balanced_initial_set(labels, 10, seed=1))
+
+
+@pytest.mark.parametrize("strategy", ["random", "mc-mi", "ensemble-entropy"])
+def test_loop_end_to_end(tmp_path, opened, strategy):
+    cfg = tiny_config()
+    run = ActiveRun(tmp_path, strategy, 0, cfg, opened["pool"], opened["val"], opened["test"])
+    assert run.run() == 3
+    run.close()
+    with Ledger(ledger_path(tmp_path, strategy, 0)) as led:
+        steps = led.steps()
+        assert [r["step"] for r in steps] == [0, 1, 2, 3]
+        n0 = steps[0]["n_labelled"]
+        assert [r["n_labelled"] for r in steps] == [n0, n0 + 16, n0 + 32, n0 + 48]
+        samples, labels, lstep = led.labelled()
+        assert np.bincount(lstep).tolist() == [n0, 16, 16, 16]
+        np.testing.assert_array_equal(labels, opened["pool"].labels[samples])
+        for r in steps:
+            assert 0 <= r["accuracy"] <= 1 and r["mse"] >= 0 and r["checkpoint_sha"]
+            pca = json.loads(r["per_class_accuracy"])
+            assert set(pca) == {"Small Vehicle", "Human", "Truck"}
+        n_test, n_pool = len(opened["test"]), len(opened["pool"])
+        s = 2 if strategy == "ensemble-entropy" else 4 if strategy == "mc-mi" else 1
+        assert led.array(3, "test_probs").shape == (n_test, 3)
+        assert led.array(3, "test_probs_samples").shape == (n_test, 3, s)
+        assert led.array(3, "test_probs_samples").dtype == np.float16
+        assert led.array(3, "test_boxes").shape == (n_test, 4)
+        assert led.array(-1, "test_labels").shape == (n_test,)
+        sc = led.array(2, "pool_scores")
+        assert sc.shape == (n_pool,)
+        # scores exist exactly for the samples unlabelled before step 2; the queried ones score highest
+        before = lstep < 2
+        assert np.isnan(sc[samples[before]]).all()
+        assert np.isfinite(sc).sum() == n_pool - before.sum()
+        q = samples[lstep == 2]
+        rest = np.setdiff1d(np.flatnonzero(np.isfinite(sc)), q)
+        assert sc[q].min() >= sc[rest].max()
+        if strategy == "ensemble-entropy":
+            assert steps[-1]["ensemble_accuracy"] is not None
+        else:
+            assert steps[-1]["ensemble_accuracy"] is None
+    # only the newest step's networks stay on disk
+    ck = sorted(p.name for p in (tmp_path / "checkpoints" / f"{strategy}__r0").iterdir())
+    assert ck == ["step_003"]
+
+
+def test_resume_is_a_no_op_when_done_and_continues_when_extended(tmp_path, opened):
+    cfg = tiny_config(steps=1)
+    run = ActiveRun(tmp_path, "softmax-entropy", 1, cfg, opened["pool"], opened["val"], opened["test"])
+    run.run()
+    rows = run.ledger.steps()
+    run.close()
+    again = ActiveRun(tmp_path, "softmax-entropy", 1, cfg, opened["pool"], opened["val"], opened["test"])
+    assert again.run() == 1
+    assert again.ledger.steps() == rows  # nothing redone
+    again.close()
+    # another config for the same ledger is refused, naming the difference
+    with pytest.raises(ValueError, match="another run"):
+        ActiveRun(
+            tmp_path,
+            "softmax-entropy",
+            1,
+            tiny_config(steps=2, query_size=5),
+            opened["pool"],
+            opened["val"],
+            opened["test"],
+        )
+
+
+def test_lost_checkpoint_is_rebuilt_identically(tmp_path, opened):
+    cfg = tiny_config(steps=2)
+    a = ActiveRun(tmp_path / "a", "mc-entropy", 0, cfg, opened["pool"], opened["val"], opened["test"])
+    a.run()
+    b = ActiveRun(
+        tmp_path / "b", "mc-entropy", 0, tiny_config(steps=1), opened["pool"], opened["val"], opened["test"]
+    )
+    b.run()
+    b.close()
+    import shutil
+
+    shutil.rmtree(tmp_path / "b" / "checkpoints")
+    # same seeds, same labels: the rebuilt step-1 networks query exactly what run a queried at step 2
+    b2 = ActiveRun(
+        tmp_path / "b", "mc-entropy", 0, tiny_config(steps=1), opened["pool"], opened["val"], opened["test"]
+    )
+    batch, scores, _ = b2.select(2)
+    sa, _, la = a.ledger.labelled()
+    np.testing.assert_array_equal(batch, sa[la == 2])
+    np.testing.assert_array_equal(scores, a.ledger.array(2, "pool_scores"))
+
+
+def test_target_stops_early(tmp_path, opened):
+    cfg = tiny_config(steps=5, target_accuracy=0.05)
+    run = ActiveRun(tmp_path, "ensemble-mi", 0, cfg, opened["pool"], opened["val"], opened["test"])
+    assert run.run() == 0  # the target is reached at step 0: stop
+    run.close()
+
+
+def test_warm_start_fine_tunes_the_previous_networks(tmp_path, opened, monkeypatch):
+    import active.estimators as est_mod
+
+    seen = []
+    real = est_mod.Estimator.fit
+
+    def spy(self, train, val, seed, init_states=None):
+        seen.append(init_states is not None)
+        return real(self, train, val, seed, init_states)
+
+    monkeypatch.setattr(est_mod.Estimator, "fit", spy)
+    monkeypatch.setattr(est_mod.EnsembleEstimator, "fit", lambda self, *a, **k: spy(self, *a, **k))
+    run = ActiveRun(
+        tmp_path,
+        "ensemble-mi",
+        0,
+        tiny_config(steps=2, warm_start=True),
+        opened["pool"],
+        opened["val"],
+        opened["test"],
+    )
+    assert run.run() == 2
+    assert seen == [False, True, True]

@@ -1,0 +1,142 @@
+"""Query functions: known values, bounds, the random baseline's uniformity, strategies, the registry."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from active.queries import (
+    PAPER_STRATEGIES,
+    QUERIES,
+    entropy,
+    margin,
+    mutual_information,
+    parse_strategy,
+    score,
+    select_top_k,
+    variation_ratio,
+)
+from active.registry import Registry
+
+
+def _dirichlet(n, c, s, seed=0, alpha=0.5):
+    rng = np.random.default_rng(seed)
+    return rng.dirichlet(np.full(c, alpha), size=(n, s)).transpose(0, 2, 1)  # (N, C, S)
+
+
+@pytest.mark.parametrize("c", [2, 5, 6])
+def test_entropy_of_uniform_is_log_c(c):
+    p = np.full((3, c, 4), 1.0 / c)
+    np.testing.assert_allclose(entropy(p), math.log(c), rtol=1e-12)
+    np.testing.assert_allclose(mutual_information(p), 0.0, atol=1e-12)
+
+
+def test_entropy_of_one_hot_is_zero():
+    p = np.zeros((2, 5, 1))
+    p[:, 3, 0] = 1.0
+    np.testing.assert_allclose(entropy(p), 0.0, atol=1e-9)
+
+
+def test_mi_between_zero_and_entropy():
+    p = _dirichlet(2000, 5, 20, seed=1)
+    h, mi = entropy(p), mutual_information(p)
+    assert np.all(mi >= 0) and np.all(mi <= h + 1e-12)
+    assert mi.max() > 0.1  # disagreeing samples do give information
+
+
+def test_mi_of_confident_disagreement_is_entropy():
+    # two samples, each one-hot on a different class: mean entropy 0, so MI = H = log 2
+    p = np.zeros((1, 3, 2))
+    p[0, 0, 0] = p[0, 1, 1] = 1.0
+    np.testing.assert_allclose(mutual_information(p), math.log(2), rtol=1e-6)
+    np.testing.assert_allclose(variation_ratio(p), 0.5)
+
+
+def test_identical_samples_have_zero_mi():
+    p = np.repeat(_dirichlet(50, 4, 1, seed=2), 7, axis=2)
+    np.testing.assert_allclose(mutual_information(p), 0.0, atol=1e-12)
+
+
+def test_margin_and_varratio():
+    p = np.array([[[0.5], [0.5], [0.0]], [[0.9], [0.05], [0.05]]])
+    np.testing.assert_allclose(margin(p), [1.0, 1 - 0.85])
+    q = np.zeros((1, 3, 4))
+    q[0, 0, :3] = 1
+    q[0, 2, 3] = 1
+    np.testing.assert_allclose(variation_ratio(q), 0.25)
+
+
+def test_entropy_ranks_uncertain_first():
+    p = np.array([[[0.98], [0.01], [0.01]], [[0.4], [0.35], [0.25]], [[0.7], [0.2], [0.1]]])
+    s = score("entropy", p, np.random.default_rng(0))
+    assert list(select_top_k(s, 3, np.random.default_rng(0))) == [1, 2, 0]
+
+
+def test_bad_probs_shape_is_an_error():
+    with pytest.raises(ValueError, match=r"\(N, C, S\)"):
+        score("entropy", np.zeros((4, 3)), np.random.default_rng(0))
+
+
+def test_random_query_is_uniform_over_the_pool():
+    # 60 pool samples, k = 12 a query, 3000 queries: each sample is expected 600 times; chi-square test
+    n, k, trials = 60, 12, 3000
+    rng = np.random.default_rng(12345)
+    probs = _dirichlet(n, 5, 1, seed=3, alpha=0.2)  # very unequal entropies: random must ignore them
+    counts = np.zeros(n)
+    for _ in range(trials):
+        chosen = select_top_k(score("random", probs, rng), k, rng)
+        assert len(np.unique(chosen)) == k
+        counts[chosen] += 1
+    expected = trials * k / n
+    chi2 = float(((counts - expected) ** 2 / expected).sum())
+    # df = 59: mean 59, sd ~10.9; 120 is beyond the 99.999th percentile, a biased sampler blows past it
+    assert chi2 < 120, chi2
+    # and the entropy ranking is very non-uniform on the same pool (the test can fail)
+    ent = np.zeros(n)
+    for _ in range(50):
+        ent[select_top_k(score("entropy", probs, rng), k, rng)] += 1
+    assert (ent > 0).sum() == k
+
+
+def test_top_k_ties_are_random_and_nan_never_chosen():
+    s = np.array([np.nan, 1.0, 1.0, 1.0, 1.0, np.nan])
+    seen = set()
+    for seed in range(30):
+        c = select_top_k(s, 2, np.random.default_rng(seed))
+        assert not set(c) & {0, 5}
+        seen.add(tuple(sorted(c)))
+    assert len(seen) > 3
+    assert len(select_top_k(s, 10, np.random.default_rng(0))) == 4
+
+
+def test_strategies_and_display_names():
+    names = {s: parse_strategy(s).display for s in PAPER_STRATEGIES}
+    assert names == {
+        "random": "Baseline",
+        "softmax-entropy": "Softmax + Entropy",
+        "mc-entropy": "MC-dropout + Entropy",
+        "mc-mi": "MC-dropout + MI",
+        "ensemble-entropy": "Ensemble + Entropy",
+        "ensemble-mi": "Ensemble + MI",
+    }
+    assert parse_strategy("ensemble-varratio").query == "varratio"
+    assert parse_strategy("mc-margin").estimator == "mc"
+    with pytest.raises(ValueError, match="needs several samples"):
+        parse_strategy("softmax-mi")
+    with pytest.raises(ValueError, match="unknown strategy"):
+        parse_strategy("bald")
+    with pytest.raises(ValueError, match="known: entropy, margin, mi, random, varratio"):
+        parse_strategy("mc-foo")
+
+
+def test_registry_rejects_duplicates_and_lists_names():
+    reg: Registry[int] = Registry("widget")
+    reg.register("a", 1)
+    reg.register("a", 1)  # the same object again is fine (re-import)
+    with pytest.raises(ValueError, match="already registered"):
+        reg.register("a", 2)
+    with pytest.raises(ValueError, match="unknown widget 'b'; known: a"):
+        reg.get("b")
+    assert set(QUERIES.names()) >= {"entropy", "mi", "random", "margin", "varratio"}
