@@ -1,0 +1,215 @@
+"""Generate synthetic KITTI frames and datasets.
+
+Frame i of a dataset with seed S is made from its own random stream ``default_rng([S, i])``, so it is
+the same whatever the number of worker processes. One Open3D RaycastingScene a frame serves the
+LiDAR, the camera and the camera's shadow rays.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kitti.calib import Calibration, write_calib
+from kitti.dataset import write_split
+from kitti.image import write_image
+from kitti.labels import Labels, write_labels
+from kitti.synth.build import build_scene
+from kitti.synth.camera import IMAGE_SIZE, frames, render, transform
+from kitti.synth.labels import LabelRules, derive_labels
+from kitti.synth.lidar import LidarConfig, scan
+from kitti.synth.scene import SceneLayout, sample_layout
+
+SUBDIRS = ("calib", "image_2", "label_2", "velodyne")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Generator settings. mean_candidates: mean number of objects placed in the camera's view a
+    frame (some end up hidden, too far or DontCare); mean_context: objects placed all around."""
+
+    mean_candidates: float = 7.2
+    mean_context: float = 8.0
+    shadows: bool = True
+    lidar: LidarConfig = LidarConfig()
+    rules: LabelRules = LabelRules()
+
+
+@dataclass
+class SynthFrame:
+    """One generated frame. image (H,W,3) uint8 RGB; points (N,4) float32 velodyne; labels with
+    DontCare; layout: the sampled scene; instance: (H,W) int32 rendered instance ids; stats."""
+
+    calib: Calibration
+    image: np.ndarray
+    points: np.ndarray
+    labels: Labels
+    layout: SceneLayout
+    instance: np.ndarray
+    stats: dict
+
+
+def frame_rng(seed: int, index: int) -> np.random.Generator:
+    """The random stream of frame `index` of a dataset with `seed` (independent of workers)."""
+    return np.random.default_rng([int(seed), int(index)])
+
+
+def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> SynthFrame:
+    """Make frame `index` of the dataset with `seed`."""
+    import open3d as o3d
+
+    t0 = time.perf_counter()
+    rng = frame_rng(seed, index)
+    layout = sample_layout(rng, cfg.mean_candidates, cfg.mean_context)
+    tex_seed = int(rng.integers(2**30))
+    layout = SceneLayout(layout.road, layout.objects, layout.statics, layout.lighting, tex_seed)
+    mesh, placed = build_scene(layout)
+    fr = frames()
+    verts_velo = transform(fr.T_velo_from_W, mesh.vertices)
+    scene = (
+        o3d.t.geometry.RaycastingScene(nthreads=1)
+        if _scene_takes_threads()
+        else (o3d.t.geometry.RaycastingScene())
+    )
+    scene.add_triangles(
+        o3d.core.Tensor(verts_velo.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
+    )
+    t1 = time.perf_counter()
+    points, _inst = scan(scene, mesh, fr.T_W_from_velo, layout.road, rng, tex_seed, cfg.lidar)
+    t2 = time.perf_counter()
+    rendered = render(
+        scene, mesh, verts_velo, layout.road, layout.lighting, tex_seed, IMAGE_SIZE, shadows=cfg.shadows
+    )
+    t3 = time.perf_counter()
+    labels, stats = derive_labels(placed, mesh, fr, rendered.instance, points, cfg.rules)
+    t4 = time.perf_counter()
+    stats.update(
+        n_points=len(points),
+        n_triangles=mesh.n_triangles,
+        t_build=t1 - t0,
+        t_lidar=t2 - t1,
+        t_camera=t3 - t2,
+        t_labels=t4 - t3,
+        kind=layout.road.kind,
+        candidates=[o.kitti_type for o in layout.candidates],
+    )
+    return SynthFrame(fr.calib, rendered.image, points, labels, layout, rendered.instance, stats)
+
+
+_THREADS_ARG: bool | None = None
+
+
+def _scene_takes_threads() -> bool:
+    """Whether this Open3D's RaycastingScene constructor accepts nthreads (0.18+ do)."""
+    global _THREADS_ARG
+    if _THREADS_ARG is None:
+        import open3d as o3d
+
+        try:
+            o3d.t.geometry.RaycastingScene(nthreads=1)
+            _THREADS_ARG = True
+        except TypeError:
+            _THREADS_ARG = False
+    return _THREADS_ARG
+
+
+def write_frame(root: Path, frame_id: str, frame: SynthFrame) -> int:
+    """Write a frame into ``root/training``; returns the bytes written."""
+    part = root / "training"
+    paths = {
+        "calib": part / "calib" / f"{frame_id}.txt",
+        "image_2": part / "image_2" / f"{frame_id}.png",
+        "label_2": part / "label_2" / f"{frame_id}.txt",
+        "velodyne": part / "velodyne" / f"{frame_id}.bin",
+    }
+    write_calib(paths["calib"], frame.calib)
+    write_image(paths["image_2"], frame.image)
+    write_labels(paths["label_2"], frame.labels)
+    from kitti.velodyne import write_velodyne
+
+    write_velodyne(paths["velodyne"], frame.points)
+    return sum(p.stat().st_size for p in paths.values())
+
+
+def _work(args: tuple[str, int, int, SynthConfig]) -> dict:
+    root, seed, index, cfg = args
+    frame = generate_frame(seed, index, cfg)
+    nbytes = write_frame(Path(root), f"{index:06d}", frame)
+    st = dict(frame.stats)
+    st["bytes"] = nbytes
+    st["types"] = [str(t) for t in frame.labels.type]
+    st["n_dontcare"] = len(frame.labels.dontcare)
+    return st
+
+
+def _init_worker() -> None:
+    # one thread per worker process: the workers are the parallelism
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:
+        pass
+
+
+def split_ids(n: int, seed: int) -> tuple[list[str], list[str]]:
+    """A seeded ~half/half train/val split of frame ids 000000..n-1 (like KITTI's 3712/3769)."""
+    rng = np.random.default_rng([int(seed), 2**31 - 1])
+    perm = rng.permutation(n)
+    n_train = n // 2
+    train = sorted(f"{i:06d}" for i in perm[:n_train])
+    val = sorted(f"{i:06d}" for i in perm[n_train:])
+    return train, val
+
+
+def generate_dataset(
+    root: str | Path,
+    n_frames: int,
+    seed: int = 0,
+    workers: int = 1,
+    cfg: SynthConfig = SynthConfig(),
+    progress: bool = True,
+    start: int = 0,
+) -> Iterator[dict]:
+    """Generate frames start..n_frames-1 into `root` (KITTI layout) with `workers` processes, yielding
+    each frame's stats (in frame order). ImageSets/{train,val,trainval}.txt are written first."""
+    from tqdm import tqdm
+
+    root = Path(root)
+    for sub in SUBDIRS:
+        (root / "training" / sub).mkdir(parents=True, exist_ok=True)
+    train, val = split_ids(n_frames, seed)
+    write_split(root / "ImageSets" / "train.txt", train)
+    write_split(root / "ImageSets" / "val.txt", val)
+    write_split(root / "ImageSets" / "trainval.txt", sorted(train + val))
+    jobs = [(str(root), int(seed), i, cfg) for i in range(start, n_frames)]
+    bar = tqdm(total=len(jobs), unit="frame", desc="synth", disable=not progress)
+    try:
+        if workers <= 1:
+            _init_worker()
+            for job in jobs:
+                st = _work(job)
+                bar.update(1)
+                yield st
+        else:
+            import multiprocessing as mp
+
+            # forkserver: workers start from a clean process (no inherited Open3D/TBB thread state)
+            # that has already imported the generator, so a start costs little
+            if "forkserver" in mp.get_all_start_methods():
+                ctx = mp.get_context("forkserver")
+                ctx.set_forkserver_preload(["kitti.synth.generate", "open3d", "cv2"])
+            else:
+                ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker) as pool:
+                for st in pool.imap(_work, jobs, chunksize=1):
+                    bar.update(1)
+                    yield st
+    finally:
+        bar.close()
