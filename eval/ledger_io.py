@@ -74,12 +74,24 @@ def strategy_sort_key(strategy: str) -> tuple[int, str]:
 
 
 def _connect_ro(path: Path) -> sqlite3.Connection:
-    """Open an SQLite file read-only (never creates or modifies it; safe beside a running writer)."""
+    """Open an SQLite file read-only (never creates or modifies it; safe beside a running writer).
+
+    One exception: a *hot journal* (the writer was killed inside a transaction) cannot be rolled back by a
+    read-only connection; then the file is opened normally, which rolls the unfinished step back exactly as
+    the writer would on resume (a step is either fully there or not at all).
+    """
     if not path.is_file():
         raise FileNotFoundError(f"ledger not found: {path}")
     try:
         con = sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True, timeout=30.0)
-        con.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        try:
+            con.execute("SELECT count(*) FROM sqlite_master").fetchone()
+        except sqlite3.OperationalError:
+            con.close()
+            if not Path(str(path) + "-journal").exists():
+                raise
+            con = sqlite3.connect(str(path), timeout=30.0)
+            con.execute("SELECT count(*) FROM sqlite_master").fetchone()
     except sqlite3.DatabaseError as e:
         raise ValueError(f"{path}: not a readable SQLite ledger ({e})") from None
     return con

@@ -206,3 +206,55 @@ def test_ledger_is_read_only_and_names(full_run: Path, tmp_path: Path) -> None:
         display_name("mc-varratio") == "MC-dropout + Variation ratio" and display_name("my-own") == "my-own"
     )
     assert json.loads((full_run / "run.json").read_text())["repeats"] == 2
+
+
+def test_reads_ledgers_written_by_the_active_writer(tmp_path: Path) -> None:
+    """Contract check against the real writer (skipped without active/); eval itself never imports it."""
+    ledger_mod = pytest.importorskip("active.ledger")
+    rng = np.random.default_rng(0)
+    pool_labels = rng.integers(0, 5, size=300)
+    test_labels = rng.integers(0, 5, size=40)
+    for s in ("random", "ensemble-entropy"):
+        led = ledger_mod.Ledger(tmp_path / "RUN" / "ledgers" / f"{s}__r0.sqlite")
+        led.initialise(
+            strategy=s,
+            repeat=0,
+            seed=0,
+            config={"a": 1},
+            n_pool=300,
+            pool_labels=pool_labels,
+            test_labels=test_labels,
+            test_targets=np.zeros((40, 4), np.float32),
+        )
+        order = rng.permutation(300)
+        for k in range(3):
+            batch = order[k * 50 : (k + 1) * 50]
+            probs = rng.dirichlet(np.ones(5), size=40).astype(np.float32)
+            led.commit_step(
+                k,
+                batch,
+                pool_labels[batch],
+                {
+                    "n_labelled": 50 * (k + 1),
+                    "accuracy": 0.5 + 0.1 * k,
+                    "mse": 0.1 - 0.02 * k,
+                    "per_class_accuracy": {"Small Vehicle": 0.5, "Human": float("nan")},
+                },
+                {
+                    "test_probs": probs,
+                    "test_probs_unc": probs,
+                    "test_probs_samples": probs[:, :, None].astype(np.float16),
+                    "pool_scores": np.zeros(300, np.float32),
+                    "test_boxes": np.zeros((40, 4), np.float32),
+                },
+            )
+        led.close()
+    run = load_run(tmp_path / "RUN")
+    led = run.ledgers["ensemble-entropy"][0]
+    assert led.finished_steps() == [0, 1, 2] and led.config == {"a": 1}
+    st = led.steps()
+    assert st.columns["accuracy"].tolist() == pytest.approx([0.5, 0.6, 0.7])
+    assert np.isnan(st.per_class_accuracy[0]["Human"])
+    assert led.array(2, "test_probs_unc").shape == (40, 5)
+    page = build_report(tmp_path / "RUN")
+    assert (page.parent / "fig5_class_distribution.png").is_file()
