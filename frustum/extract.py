@@ -62,20 +62,67 @@ def project_cloud(
     points: np.ndarray, calib: Calibration, image_size: tuple[int, int], cfg: FrustumConfig
 ) -> ProjectedCloud:
     """Project (N,4) velodyne points once; keep those with z > cfg.min_depth (and inside the
-    (width, height) image when cfg.clip_to_image)."""
+    (width, height) image when cfg.clip_to_image).
+
+    The same chain as `Calibration.project_velo` (x = P2 R0_rect Tr_velo_to_cam X, then divide by x[2];
+    depth = rectified z), written column by column in float64 so that the depth of every point is one
+    cheap pass and only the points in front are projected to pixels (half of a 360-degree scan is
+    behind the camera). Matches `project_velo` to rounding (~1e-12 px).
+    """
     points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] < 4:
         raise ValueError(f"project_cloud: points must be (N,4) x y z reflectance, got {points.shape}")
-    uv, depth = calib.project_velo(points)
-    keep = depth > cfg.min_depth
+    T = calib.T_rect_from_velo  # (4,4) velodyne -> rectified camera
+    M = calib.P2 @ T  # (3,4) velodyne -> image (homogeneous)
+    index = _candidates(points, T, M, image_size, cfg)
+    x = points[index, 0].astype(np.float64)
+    y = points[index, 1].astype(np.float64)
+    z = points[index, 2].astype(np.float64)
+    depth = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
+    front = depth > cfg.min_depth
+    if not front.all():
+        sel = np.flatnonzero(front)
+        index, x, y, z, depth = index[sel], x[sel], y[sel], z[sel], depth[sel]
+    w = M[2, 0] * x + M[2, 1] * y + M[2, 2] * z + M[2, 3]
+    u = (M[0, 0] * x + M[0, 1] * y + M[0, 2] * z + M[0, 3]) / w
+    v = (M[1, 0] * x + M[1, 1] * y + M[1, 2] * z + M[1, 3]) / w
+    keep = w > 0
     if cfg.clip_to_image:
-        w, h = image_size
-        with np.errstate(invalid="ignore"):
-            keep &= (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    index = np.flatnonzero(keep)
+        W, H = image_size
+        keep &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    if not keep.all():
+        sel = np.flatnonzero(keep)
+        index, u, v, depth = index[sel], u[sel], v[sel], depth[sel]
     return ProjectedCloud(
-        uv=uv[index], depth=depth[index], intensity=points[index, 3].astype(np.float32), index=index
+        uv=np.stack([u, v], axis=1),
+        depth=depth,
+        intensity=points[index, 3].astype(np.float32),
+        index=index,
     )
+
+
+def _candidates(
+    points: np.ndarray, T: np.ndarray, M: np.ndarray, image_size: tuple[int, int], cfg: FrustumConfig
+) -> np.ndarray:
+    """Rows of the points that may pass the exact (float64) tests of `project_cloud`: a float32
+    projection of the whole cloud (one small matrix product) with generous margins, so that the
+    float64 work is done for the ~20 % of a scan near the camera's view only. The margins (5 cm of
+    depth, 2 px of image, every point closer than 1 m) are far above float32 rounding (~1e-5 m,
+    ~1e-2 px), so the candidates are a superset and the result does not depend on them."""
+    A = np.zeros((4, 4), dtype=np.float32)  # rows x y z (reflectance x 0) -> columns u' v' w' z_rect
+    A[:3, :3] = M[:, :3].T
+    A[:3, 3] = T[2, :3]
+    h = points[:, :4].astype(np.float32, copy=False) @ A
+    h += np.array([M[0, 3], M[1, 3], M[2, 3], T[2, 3]], dtype=np.float32)
+    ok = h[:, 3] > cfg.min_depth - 0.05
+    if cfg.clip_to_image:
+        W, H = image_size
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = h[:, 0] / h[:, 2]
+            v = h[:, 1] / h[:, 2]
+        in_view = (u >= -2) & (u < W + 2) & (v >= -2) & (v < H + 2)
+        ok &= in_view | (h[:, 3] <= 1.0)
+    return np.flatnonzero(ok)
 
 
 def clip_boxes(xyxy: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:

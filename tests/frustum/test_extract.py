@@ -177,3 +177,30 @@ def test_depth_is_clipped_at_depth_max_and_size_is_configurable(toy) -> None:
 def test_extract_points_rejects_bad_clouds(toy) -> None:
     with pytest.raises(ValueError, match="points must be"):
         extract_points(np.zeros((5, 3)), toy.calib(), (400, 300), np.zeros((0, 4)), CFG)
+
+
+def test_project_cloud_keeps_exactly_the_points_in_view(kitti_sample) -> None:
+    # The float32 pre-selection must never lose a point the float64 tests keep: compare with the
+    # data layer's projection of the whole cloud, plus points placed right at the image border and
+    # right at min_depth.
+    from frustum.extract import project_cloud
+    from kitti import KittiDataset
+
+    ds = KittiDataset(kitti_sample)
+    calib, pts = ds.calib("000001"), ds.points("000001")
+    W, H = ds.image_size("000001")
+    rng = np.random.default_rng(1)
+    z = np.concatenate([rng.uniform(0.09, 0.11, 500), rng.uniform(0.1, 80, 2000)])
+    u = np.concatenate([rng.uniform(-5, W + 5, 500), rng.choice([0.0, W - 1e-6, W, -1e-6], 2000)])
+    v = rng.uniform(-5, H + 5, len(z))
+    extra = calib.image_to_velo(np.stack([u, v], axis=1), z)
+    cloud = np.vstack([pts, np.hstack([extra, np.full((len(z), 1), 0.5)]).astype(np.float32)])
+    got = project_cloud(cloud, calib, (W, H), CFG)
+    uv, depth = calib.project_velo(cloud)
+    want = np.flatnonzero(
+        (depth > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    )
+    np.testing.assert_array_equal(got.index, want)
+    np.testing.assert_allclose(got.uv, uv[want], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.depth, depth[want], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got.intensity, cloud[want, 3])
