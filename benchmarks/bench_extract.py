@@ -25,6 +25,7 @@ import shutil
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -88,16 +89,16 @@ def bench_frames(ds: KittiDataset, ids: list[str], cfg: FrustumConfig, repeat: i
         points, calib, labels = ds.points(fid), ds.calib(fid), ds.labels(fid)
         size = ds.image_size(fid)
         xyxy = labels.box2d if labels is not None else np.zeros((0, 4))
-        tf, (maps_f, info) = _time(lambda: extract_points(points, calib, size, xyxy, cfg), repeat)
-        tn, (maps_n, npts_n) = _time(lambda: naive_extract(points, calib, size, xyxy, cfg), repeat)
+        args = (points, calib, size, xyxy, cfg)
+        tf, (maps_f, info) = _time(partial(extract_points, *args), repeat)
+        tn, (maps_n, npts_n) = _time(partial(naive_extract, *args), repeat)
         np.testing.assert_array_equal(maps_f, maps_n, err_msg=f"frame {fid}: maps differ")
         np.testing.assert_array_equal(info["n_points"], npts_n, err_msg=f"frame {fid}: counts differ")
         # the two stages apart
-        tfp, cloud = _time(lambda: project_cloud(points, calib, size, cfg), repeat)
-        clipped = clip_boxes(xyxy, size)
-        tfb, _ = _time(lambda: rasterise(cloud, clipped, cfg), repeat)
-        tnp, proj = _time(lambda: calib.project_velo(points), repeat)
-        tnb, _ = _time(lambda: naive_extract(points, calib, size, xyxy, cfg, projected=proj), repeat)
+        tfp, cloud = _time(partial(project_cloud, points, calib, size, cfg), repeat)
+        tfb, _ = _time(partial(rasterise, cloud, clip_boxes(xyxy, size), cfg), repeat)
+        tnp, proj = _time(partial(calib.project_velo, points), repeat)
+        tnb, _ = _time(partial(naive_extract, *args, projected=proj), repeat)
         for k, v in zip(t, (tf, tn, tfp, tnp, tfb, tnb)):
             t[k] += v
         n_boxes += len(xyxy)
@@ -127,8 +128,16 @@ def bench_store(data: Path, split: str, workers: int, limit: int | None, spec: s
     tmp = Path(tempfile.mkdtemp(prefix="bench_extract_"))
     try:
         t = time.perf_counter()
-        meta = extract_store(data, tmp / "store", ExtractConfig(), spec, split=split, workers=workers,
-                             limit=limit, progress=sys.stderr.isatty())
+        meta = extract_store(
+            data,
+            tmp / "store",
+            ExtractConfig(),
+            spec,
+            split=split,
+            workers=workers,
+            limit=limit,
+            progress=sys.stderr.isatty(),
+        )
         seconds = time.perf_counter() - t
         n = int(meta["counts"]["samples"])
         nbytes = _dir_bytes(tmp / "store")
@@ -171,11 +180,17 @@ def main(argv: list[str] | None = None) -> int:
         "per_frame": frames,
         "store": store,
         "target": {"speedup_min": 4.0, "met": frames["speedup"] >= 4.0},
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
-                    "numpy": np.__version__, "platform": platform.platform()},
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "numpy": np.__version__,
+            "platform": platform.platform(),
+        },
     }
-    print(f"frustum extraction, {frames['frames']} frames of {args.data} "
-          f"({frames['boxes']} boxes, {frames['points_per_frame']:.0f} points a frame, S=100)")
+    print(
+        f"frustum extraction, {frames['frames']} frames of {args.data} "
+        f"({frames['boxes']} boxes, {frames['points_per_frame']:.0f} points a frame, S=100)"
+    )
     f = frames
     print(f"{'ms / frame':<28}{'naive':>10}{'frustum':>10}{'speedup':>10}")
     for name, key in (("projection", "proj"), ("boxes (masks, maps)", "boxes")):
@@ -183,10 +198,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<28}{a:>10.2f}{b:>10.2f}{a / b:>9.1f}x")
     a, b = f["naive_ms_per_frame"], f["fast_ms_per_frame"]
     print(f"{'whole frame':<28}{a:>10.2f}{b:>10.2f}{a / b:>9.1f}x  (target >= 4x; outputs identical)")
-    print(f"whole store: {store['frames']} frames -> {store['samples']} samples in {store['seconds']:.2f} s "
-          f"({store['frames_per_s']:.1f} frames/s, {store['workers']} worker(s))")
-    print(f"store bytes per 10k samples at S=100: {store['bytes_per_10k_samples'] / 1e6:.1f} MB "
-          f"(maps {store['maps_bytes_per_10k_samples'] / 1e6:.1f} MB)")
+    print(
+        f"whole store: {store['frames']} frames -> {store['samples']} samples in {store['seconds']:.2f} s "
+        f"({store['frames_per_s']:.1f} frames/s, {store['workers']} worker(s))"
+    )
+    print(
+        f"store bytes per 10k samples at S=100: {store['bytes_per_10k_samples'] / 1e6:.1f} MB "
+        f"(maps {store['maps_bytes_per_10k_samples'] / 1e6:.1f} MB)"
+    )
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {args.json}")
