@@ -197,9 +197,7 @@ def test_project_cloud_keeps_exactly_the_points_in_view(kitti_sample) -> None:
     cloud = np.vstack([pts, np.hstack([extra, np.full((len(z), 1), 0.5)]).astype(np.float32)])
     got = project_cloud(cloud, calib, (W, H), CFG)
     uv, depth = calib.project_velo(cloud)
-    want = np.flatnonzero(
-        (depth > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-    )
+    want = np.flatnonzero((depth > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H))
     np.testing.assert_array_equal(got.index, want)
     np.testing.assert_allclose(got.uv, uv[want], rtol=0, atol=1e-9)
     np.testing.assert_allclose(got.depth, depth[want], rtol=0, atol=1e-12)
