@@ -20,8 +20,11 @@ Degenerate cases (decided here, tested in tests/frustum):
 - a zero-size box (clipped width or height <= 0) cannot be warped: its maps are all 0, ``zero_size`` is
   set, and the sample store drops it (counted);
 - a box with no point: its maps are all 0 and ``empty`` is set (kept unless ``min_points`` drops it);
-- points behind the camera (z <= min_depth) are never used, even when their (mirrored) projection falls
-  inside a box, so an object behind the camera gets an empty frustum.
+- points behind the camera (rectified z <= min_depth, 0.1 m by default) are never used, even when their
+  (mirrored) projection falls inside a box, so an object behind the camera gets an empty frustum (and
+  `frustum.build` leaves labelled objects whose centroid is behind the camera out of the matching);
+- points projecting outside the image are not used either (`FrustumConfig.clip_to_image`), so the
+  context padding of a box at the image border is empty beyond the border.
 
 Everything is vectorised over points and boxes: (point, box) pairs come from one broadcast comparison
 per chunk of boxes, the z-buffer is one lexsort over all pairs of the frame.
