@@ -189,3 +189,24 @@ def test_frame_samples_degenerate_cases(toy) -> None:
     assert not fs.maps.any() and fs.maps.dtype == np.float16
     with pytest.raises(ValueError, match="no labels"):
         frame_samples(toy.frame(pts), empty_props, "test", ExtractConfig(), "pool")
+
+
+def test_config_from_yaml_set_and_flags(tmp_path: Path) -> None:
+    import argparse
+
+    from frustum.cli import build_config, configure_extract
+    from frustum.config import resolve_role
+
+    cfg_file = tmp_path / "x.yaml"
+    cfg_file.write_text("setting: pretrained\nfrustum:\n  size: 64\n  context: 3\nmining:\n  neg_iou: 0.1\n")
+    parser = argparse.ArgumentParser()
+    configure_extract(parser)
+    args = parser.parse_args(["d", "--config", str(cfg_file), "--set", "min_points=3", "--size", "48"])
+    cfg = build_config(args)
+    assert cfg.setting == "pretrained" and cfg.min_points == 3 and cfg.mining.neg_iou == 0.1
+    assert cfg.frustum.size == 48 and cfg.frustum.context == 3  # the flag beats the file
+    cfg_file.write_text("frustum:\n  sise: 64\n")
+    with pytest.raises(ValueError, match="sise"):
+        build_config(parser.parse_args(["d", "--config", str(cfg_file)]))
+    assert resolve_role("auto", "test") == "test" and resolve_role("auto", "/x/al_test.txt") == "test"
+    assert resolve_role("auto", "train") == "pool" and resolve_role("test", "train") == "test"
