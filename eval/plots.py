@@ -153,7 +153,7 @@ def plot_calibration(
     """Fig. 4: calibration plots at the chosen steps (one panel each) and the calibration error vs step."""
     steps = list(diagrams)
     n = len(steps) + 1
-    fig, axes = plt.subplots(1, n, figsize=(3.3 * n, 3.6), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.9), squeeze=False)
     axes = axes[0]
     for ax, step in zip(axes, steps):
         ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="Perfect calibration")

@@ -58,6 +58,7 @@ class Section:
     text: list[str] = field(default_factory=list)  # paragraphs (plain text, escaped on output)
     images: list[Path] = field(default_factory=list)
     tables: list[tuple[str, str]] = field(default_factory=list)  # (caption, markdown)
+    raw_html: list[tuple[str, str]] = field(default_factory=list)  # (caption, html) shown instead of tables
     html_tables: list[tuple[str, list[dict[str, object]]]] = field(default_factory=list)
     files: list[Path] = field(default_factory=list)
 
@@ -162,8 +163,10 @@ def _table_one_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         _write(out / "table1_per_repeat.md", md_rep),
         _write(out / "table1.csv", tables.to_csv(rows)),
     ]
-    sec.tables.append(("Table I (by the mean curve over repeats; saving vs Baseline in parentheses)", md))
-    sec.tables.append(("Table I per repeat (mean-curve value, then each repeat's own crossing)", md_rep))
+    cap1 = "Table I (by the mean curve over repeats; saving vs Baseline in parentheses)"
+    cap2 = "Table I per repeat (mean-curve value, then each repeat's own crossing)"
+    sec.tables += [(cap1, md), (cap2, md_rep)]
+    sec.raw_html += [(cap1, tables.table_one_html(t1)), (cap2, tables.table_one_html(t1, per_repeat=True))]
     rule = (
         "the first step from which the curve stays within the error for all later finished steps"
         if opt.rule == "stay"
@@ -396,8 +399,13 @@ def _per_class_section(run: Run, out: Path) -> Section:
                         "std": round(float(c.std[j]), 4),
                     }
                 )
-    sec.html_tables.append(("Per-class accuracy at the last step all repeats finished", rows))
     sec.files.append(_write(out / "per_class_accuracy.csv", tables.to_csv(rows)))
+    # compact view: one row per strategy, one column per class
+    wide: dict[str, dict[str, object]] = {}
+    for r in rows:
+        w = wide.setdefault(str(r["strategy"]), {"strategy": r["strategy"], "labelled": r["n_labelled"]})
+        w[str(r["class"])] = f"{r['accuracy']:.3f} ± {r['std']:.3f}"
+    sec.html_tables.append(("Per-class accuracy at the last step all repeats finished", list(wide.values())))
     return sec
 
 
@@ -485,8 +493,10 @@ def _html(run: Run, sections: list[Section], out: Path, pretrained: Run | None) 
             parts.append(f"<img alt='{html.escape(img.name)}' src='data:image/png;base64,{data}'>")
         for t in sec.text:
             parts.append(f"<p class='note'>{html.escape(t)}</p>")
-        for cap, md in sec.tables:
+        for cap, md in sec.tables if not sec.raw_html else []:
             parts.append(f"<h3>{html.escape(cap)}</h3>" + _md_table_to_html(md))
+        for cap, raw in sec.raw_html:
+            parts.append(f"<h3>{html.escape(cap)}</h3>" + raw)
         for cap, rows in sec.html_tables:
             parts.append(f"<h3>{html.escape(cap)}</h3>" + _rows_to_html(rows))
         if sec.files or sec.images:
@@ -534,10 +544,23 @@ def build_report(
     pretrained = load_run(opt.pretrained_run) if opt.pretrained_run is not None else None
     sections: list[Section] = []
 
+    status_rows = _status_rows(run)
     status = Section("Progress of the run")
-    status.html_tables.append(("Finished steps per ledger", _status_rows(run)))
-    status.files.append(_write(out / "status.csv", tables.to_csv(_status_rows(run))))
-    sections.append(status)
+    status.html_tables.append(("Finished steps per ledger", status_rows))
+    status.files.append(_write(out / "status.csv", tables.to_csv(status_rows)))
+    done = [int(r["finished steps"]) for r in status_rows]
+    gaps = sum(1 for r in status_rows if r["missing steps"])
+    summary = Section(
+        "Run summary",
+        [
+            f"{len(status_rows)} ledgers ({len(run.strategies)} strategies: "
+            + ", ".join(display_name(s) for s in run.strategies)
+            + f"); finished steps per ledger: {min(done, default=0)} to {max(done, default=0)}"
+            + (f"; {gaps} ledger(s) with missing steps" if gaps else "")
+            + ". Only finished steps are used; the per-ledger progress is at the end of this page."
+        ],
+    )
+    sections.append(summary)
 
     perfect_like = run.setting != "pretrained" or len(run.strategies) > 2
     if perfect_like:
@@ -594,6 +617,7 @@ def build_report(
     where = str(run.path) + (f" or {pretrained.path}" if pretrained is not None else "")
     sections.append(_recall_section(recall, out, where))
 
+    sections.append(status)
     _write(out / "report.md", _markdown(run, sections, out))
     page = out / "report.html"
     _write(page, _html(run, sections, out, pretrained))

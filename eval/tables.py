@@ -228,8 +228,8 @@ def table_one_markdown(t: TableOne, per_repeat: bool = False) -> str:
     """Table I as Markdown in the paper's layout; ``per_repeat`` adds each repeat's crossing."""
     head = (
         ["Relative error to the full-trained network"]
-        + [f"cls {_pct(v)}" for v in t.cls_levels]
-        + [f"loc {_pct(v)}" for v in t.loc_levels]
+        + [f"Accuracy {_pct(v)}" for v in t.cls_levels]
+        + [f"MSE {_pct(v)}" for v in t.loc_levels]
     )
     lines = [
         "| " + " | ".join(head) + " |",
@@ -246,6 +246,44 @@ def table_one_markdown(t: TableOne, per_repeat: bool = False) -> str:
         cells += [""] * (len(head) - 1 - len(cells))
         lines.append(f"| {display_name(s)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def table_one_html(t: TableOne, per_repeat: bool = False) -> str:
+    """Table I as an HTML table with the paper's two header rows (task groups, then error levels)."""
+    import html as _html
+
+    nc, nl = len(t.cls_levels), len(t.loc_levels)
+    out = [
+        "<table><thead><tr><th></th>"
+        f"<th colspan='{nc}'>Recognition accuracy (Classification)</th>"
+        f"<th colspan='{nl}'>Mean Squared Error (Localization)</th></tr>",
+        "<tr><th>Relative error to the full-trained network</th>"
+        + "".join(f"<th>{_pct(v)}</th>" for v in t.cls_levels + t.loc_levels)
+        + "</tr></thead><tbody>",
+    ]
+    # the paper sets the largest saving of each column in bold
+    best = [
+        max(
+            (row[j].saving for row in t.cells.values() if j < len(row) and row[j].saving is not None),
+            default=None,
+        )
+        for j in range(nc + nl)
+    ]
+    for s, row in t.cells.items():
+        tds = []
+        for j, c in enumerate(row):
+            txt = _html.escape(_fmt_n(c.n_mean, c.n_max) + ("*" if c.at_last_step else ""))
+            sv = _html.escape(_fmt_saving(c).strip())
+            if sv:
+                top = c.saving is not None and best[j] is not None and c.saving == best[j] and c.saving > 0
+                txt += f" <b>{sv}</b>" if top else f" {sv}"
+            if per_repeat:
+                txt += "<br><small>" + _html.escape(" / ".join(_fmt_n(v) for v in c.n_repeats)) + "</small>"
+            tds.append(f"<td>{txt}</td>")
+        tds += ["<td></td>"] * (nc + nl - len(tds))
+        out.append(f"<tr><td>{_html.escape(display_name(s))}</td>{''.join(tds)}</tr>")
+    out.append("</tbody></table>")
+    return "\n".join(out)
 
 
 def table_one_rows(t: TableOne) -> list[dict[str, object]]:

@@ -101,6 +101,33 @@ def test_report_default_out_and_single_repeat(tmp_path: Path) -> None:
     assert (root / "report" / "fig4_calibration.png").is_file()
     rows = (root / "report" / "table1.csv").read_text().splitlines()
     assert rows[0].split(",").count("n_repeat_0") == 1 and "n_repeat_1" not in rows[0]
+    assert rows[1].endswith(",stay,False")
+    # the options reach the tables
+    args = [
+        "report",
+        str(root),
+        "--out",
+        str(tmp_path / "o2"),
+        "--rule",
+        "first",
+        "--two-sided",
+        "--bins",
+        "5",
+        "--calibration-mode",
+        "top",
+        "--calibration-steps",
+        "1",
+        "3",
+        "9",
+        "--sparsification-step",
+        "2",
+    ]
+    assert main(args) == 0
+    rows = (tmp_path / "o2" / "table1.csv").read_text().splitlines()
+    assert rows[1].endswith(",first,True")
+    html = (tmp_path / "o2" / "report.html").read_text()
+    assert "[9] are not finished" in html
+    assert "top-label confidence" in html
 
 
 def test_report_missing_step_in_progress_and_no_full(tmp_path: Path) -> None:
