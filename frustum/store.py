@@ -245,6 +245,8 @@ class StoreWriter:
         (self.tmp / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=False, default=_json))
         _fsync(self.tmp / "meta.json")
         old = None
+        if self.path.exists() and not self.overwrite:  # appeared while we were writing
+            raise FileExistsError(f"{self.path}: was created by someone else while this store was written")
         if self.path.exists():
             old = self.path.parent / f".{self.path.name}.old-{os.getpid()}"
             os.replace(self.path, old)
