@@ -12,6 +12,10 @@ over the non-empty bins, unweighted: mean_b |freq_b - conf_b| with conf_b the me
 in bin b (the diagonal's value at that point of the QQ-plot). ECE (Guo et al.) beside it: top-label
 confidence in the same ``n_bins`` bins, |accuracy - confidence| weighted by the bin counts.
 
+Bins with fewer than ``min_count`` points (default `MIN_COUNT` = 10) are left out of the calibration error
+and drawn hollow: one or two points in a bin make a frequency of 0 or 1 that says nothing about calibration,
+yet would weigh as much as a full bin in the unweighted mean. The ECE, being count-weighted, uses every bin.
+
 Equal-width bins on [0, 1]; the last bin includes 1.0. Repeats are pooled for a step's diagram (all their
 points in one set of bins, as "averaged over three runs"); the error per step is computed per repeat and
 reported as mean and std over repeats.
@@ -26,17 +30,25 @@ import numpy as np
 from eval.ledger_io import Ledger, Run
 
 MODES = ("all", "top")
+MIN_COUNT = 10
 
 
 @dataclass(frozen=True)
 class Reliability:
     """A calibration diagram: edges (B+1,), conf (B,) mean predicted probability, freq (B,) observed
-    frequency of correct, counts (B,) points per bin; conf / freq are NaN for empty bins."""
+    frequency of correct, counts (B,) points per bin; conf / freq are NaN for empty bins; bins with fewer
+    than ``min_count`` points do not count in `error`."""
 
     edges: np.ndarray
     conf: np.ndarray
     freq: np.ndarray
     counts: np.ndarray
+    min_count: int = 1
+
+    @property
+    def used(self) -> np.ndarray:
+        """(B,) bool: bins with at least ``min_count`` (and at least one) points."""
+        return self.counts >= max(self.min_count, 1)
 
     @property
     def centres(self) -> np.ndarray:
@@ -44,8 +56,8 @@ class Reliability:
 
     @property
     def error(self) -> float:
-        """Mean absolute deviation from the diagonal over non-empty bins (the paper's calibration error)."""
-        ok = self.counts > 0
+        """Mean |freq - conf| over the bins with >= min_count points (the paper's calibration error)."""
+        ok = self.used
         return float(np.mean(np.abs(self.freq[ok] - self.conf[ok]))) if ok.any() else float("nan")
 
     @property
@@ -85,13 +97,17 @@ def points(probs: np.ndarray, labels: np.ndarray, mode: str = "all") -> tuple[np
     raise ValueError(f"unknown calibration mode {mode!r}; known: {', '.join(MODES)}")
 
 
-def reliability(probs: np.ndarray, labels: np.ndarray, n_bins: int = 10, mode: str = "all") -> Reliability:
+def reliability(
+    probs: np.ndarray, labels: np.ndarray, n_bins: int = 10, mode: str = "all", min_count: int = MIN_COUNT
+) -> Reliability:
     """Calibration diagram of probs (N, C) against labels (N,) in ``n_bins`` equal-width bins."""
     conf, correct = points(probs, labels, mode)
-    return reliability_from_points(conf, correct, n_bins)
+    return reliability_from_points(conf, correct, n_bins, min_count)
 
 
-def reliability_from_points(conf: np.ndarray, correct: np.ndarray, n_bins: int = 10) -> Reliability:
+def reliability_from_points(
+    conf: np.ndarray, correct: np.ndarray, n_bins: int = 10, min_count: int = MIN_COUNT
+) -> Reliability:
     if n_bins < 1:
         raise ValueError(f"n_bins must be >= 1, got {n_bins}")
     edges = np.linspace(0.0, 1.0, n_bins + 1)
@@ -102,12 +118,14 @@ def reliability_from_points(conf: np.ndarray, correct: np.ndarray, n_bins: int =
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_conf = np.where(counts > 0, s_conf / np.maximum(counts, 1), np.nan)
         freq = np.where(counts > 0, s_corr / np.maximum(counts, 1), np.nan)
-    return Reliability(edges, mean_conf, freq, counts)
+    return Reliability(edges, mean_conf, freq, counts, int(min_count))
 
 
-def calibration_error(probs: np.ndarray, labels: np.ndarray, n_bins: int = 10, mode: str = "all") -> float:
-    """The paper's calibration error: mean |freq - conf| over non-empty bins."""
-    return reliability(probs, labels, n_bins, mode).error
+def calibration_error(
+    probs: np.ndarray, labels: np.ndarray, n_bins: int = 10, mode: str = "all", min_count: int = MIN_COUNT
+) -> float:
+    """The paper's calibration error: mean |freq - conf| over the bins with >= ``min_count`` points."""
+    return reliability(probs, labels, n_bins, mode, min_count).error
 
 
 def ece(probs: np.ndarray, labels: np.ndarray, n_bins: int = 10) -> float:
@@ -137,7 +155,9 @@ class CalibrationSeries:
     ece: np.ndarray
 
 
-def calibration_series(run: Run, strategy: str, n_bins: int = 10, mode: str = "all") -> CalibrationSeries:
+def calibration_series(
+    run: Run, strategy: str, n_bins: int = 10, mode: str = "all", min_count: int = MIN_COUNT
+) -> CalibrationSeries:
     """The calibration error and ECE at every finished step of every repeat of ``strategy``."""
     ledgers = run.ledgers.get(strategy, [])
     steps = sorted({s for led in ledgers for s in led.finished_steps()})
@@ -151,13 +171,13 @@ def calibration_series(run: Run, strategy: str, n_bins: int = 10, mode: str = "a
             p = estimator_probs(led, s)
             if p is None:
                 continue
-            err[i, j] = calibration_error(p, labels, n_bins, mode)
+            err[i, j] = calibration_error(p, labels, n_bins, mode, min_count)
             ec[i, j] = ece(p, labels, n_bins)
     return CalibrationSeries(strategy, np.array(steps, np.int64), err, ec)
 
 
 def pooled_reliability(
-    run: Run, strategy: str, step: int, n_bins: int = 10, mode: str = "all"
+    run: Run, strategy: str, step: int, n_bins: int = 10, mode: str = "all", min_count: int = MIN_COUNT
 ) -> Reliability | None:
     """The diagram at ``step`` with the points of all repeats that finished it pooled; None if none has."""
     confs, corrs = [], []
@@ -171,7 +191,7 @@ def pooled_reliability(
         corrs.append(k)
     if not confs:
         return None
-    return reliability_from_points(np.concatenate(confs), np.concatenate(corrs), n_bins)
+    return reliability_from_points(np.concatenate(confs), np.concatenate(corrs), n_bins, min_count)
 
 
 def pick_steps(

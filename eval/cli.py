@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from eval.calibration import MODES
+from eval.calibration import MIN_COUNT, MODES
 from eval.report import ReportOptions, build_report
 from eval.tables import RULES
 
@@ -32,6 +32,12 @@ def configure_report(parser: argparse.ArgumentParser) -> None:
         help="Table I: use |acc_full - acc_m| literally (a better network can be 'outside')",
     )
     parser.add_argument("--bins", type=int, default=10, help="calibration bins (default 10)")
+    parser.add_argument(
+        "--min-bin-count",
+        type=int,
+        default=MIN_COUNT,
+        help=f"calibration error: leave out bins with fewer points (default {MIN_COUNT})",
+    )
     parser.add_argument(
         "--calibration-mode",
         choices=MODES,
@@ -66,6 +72,7 @@ def run_report(args: argparse.Namespace) -> int:
         two_sided=args.two_sided,
         n_bins=args.bins,
         calibration_mode=args.calibration_mode,
+        min_bin_count=args.min_bin_count,
         calibration_steps=tuple(args.calibration_steps) if args.calibration_steps else None,
         sparsification_step=args.sparsification_step,
         focus=args.focus,

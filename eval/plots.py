@@ -159,15 +159,20 @@ def plot_calibration(
         ax.plot([0, 1], [0, 1], color="grey", ls="--", lw=1, label="Perfect calibration")
         for s, rel in diagrams[step].items():
             ok = rel.counts > 0
+            c = colour(s)
             ax.plot(
                 rel.conf[ok],
                 rel.freq[ok],
-                "o-",
-                ms=3.5,
+                "-",
                 lw=1.4,
-                color=colour(s),
+                color=c,
                 label=ESTIMATOR_LABELS.get(s, display_name(s)),
             )
+            u = rel.used
+            ax.plot(rel.conf[u], rel.freq[u], "o", ms=3.8, color=c)
+            # bins too sparse for the calibration error: hollow markers
+            sp = ok & ~u
+            ax.plot(rel.conf[sp], rel.freq[sp], "o", ms=3.8, mfc="white", mec=c)
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1)
         ax.set_aspect("equal")

@@ -45,6 +45,7 @@ class ReportOptions:
     two_sided: bool = False
     n_bins: int = 10
     calibration_mode: str = "all"
+    min_bin_count: int = cal.MIN_COUNT
     calibration_steps: tuple[int, ...] | None = None
     sparsification_step: int | None = None
     focus: str = "ensemble-entropy"
@@ -198,7 +199,10 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     missing = [s for s in ESTIMATOR_RUNS if not run.has(s)]
     if missing:
         sec.text.append("Missing strategies: " + ", ".join(display_name(s) for s in missing) + ".")
-    series = {s: cal.calibration_series(run, s, opt.n_bins, opt.calibration_mode) for s in present}
+    series = {
+        s: cal.calibration_series(run, s, opt.n_bins, opt.calibration_mode, opt.min_bin_count)
+        for s in present
+    }
     series = {s: v for s, v in series.items() if np.isfinite(v.error).any()}
     if not series:
         sec.text.append(
@@ -219,7 +223,10 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         steps = cal.pick_steps(common)
     diagrams: dict[int, dict[str, cal.Reliability]] = {}
     for st in steps:
-        d = {s: cal.pooled_reliability(run, s, st, opt.n_bins, opt.calibration_mode) for s in series}
+        d = {
+            s: cal.pooled_reliability(run, s, st, opt.n_bins, opt.calibration_mode, opt.min_bin_count)
+            for s in series
+        }
         diagrams[st] = {s: r for s, r in d.items() if r is not None}
     nrep = sorted({len(run.ledgers[s]) for s in series})
     note = f"mean ± std over {'/'.join(map(str, nrep))} repeat{'s' if nrep != [1] else ''}"
@@ -233,10 +240,10 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     sec.text.append(
         f"Binned ({opt.n_bins} equal-width bins): {what}; probabilities are the estimator's mean prediction "
         "(softmax / MC-dropout mean / ensemble mean). Diagrams pool the repeats at each step. "
-        "Calibration error "
-        "= mean |frequency - mean probability| over the non-empty bins (the paper's measure); ECE = "
-        "top-label, "
-        "count-weighted. Steps chosen as the paper's 5, 15, 30, 55 of 60, scaled to this run's length."
+        "Calibration error = mean |frequency - mean probability| over the bins with at least "
+        f"{opt.min_bin_count} points (the paper's measure; sparser bins are drawn hollow and left out); "
+        "ECE = top-label, count-weighted. Steps chosen as the paper's 5, 15, 30, 55 of 60, scaled to this "
+        "run's length."
     )
     rows = []
     for s, v in series.items():

@@ -15,7 +15,7 @@ from eval import sparsification as sp
 def test_reliability_hand_computed() -> None:
     probs = np.array([[0.9, 0.1], [0.9, 0.1], [0.2, 0.8]])
     labels = np.array([0, 1, 1])
-    rel = cal.reliability(probs, labels, n_bins=10, mode="all")
+    rel = cal.reliability(probs, labels, n_bins=10, mode="all", min_count=1)
     # points: 0.9 ok, 0.1 no, 0.9 no, 0.1 ok, 0.2 no, 0.8 ok
     assert rel.counts.tolist() == [0, 2, 1, 0, 0, 0, 0, 0, 1, 2]
     assert rel.freq[9] == pytest.approx(0.5) and rel.conf[9] == pytest.approx(0.9)
@@ -132,3 +132,15 @@ def test_queried_fractions_hand_computed() -> None:
     # a step that is not finished yet is not counted
     q1 = classdist.queried_fractions(labels, lstep, 2, last_step=1)
     np.testing.assert_allclose(q1.fraction, [[1 / 3], [1 / 2]])
+
+
+def test_sparse_bins_are_left_out_of_the_calibration_error() -> None:
+    # 1000 points at p=0.75, 75% correct (calibrated), and one point at p=0.05 that is correct
+    conf = np.concatenate([np.full(1000, 0.75), [0.05]])
+    correct = np.concatenate([np.arange(1000) % 4 != 0, [True]])
+    rel = cal.reliability_from_points(conf, correct, 10, min_count=10)
+    assert rel.error == pytest.approx(0.0, abs=1e-12)
+    assert rel.used.tolist() == [False] * 7 + [True] + [False] * 2
+    rel1 = cal.reliability_from_points(conf, correct, 10, min_count=1)
+    assert rel1.error == pytest.approx(0.95 / 2)
+    assert rel.ece == pytest.approx(0.95 / 1001)  # the ECE keeps every bin, weighted
