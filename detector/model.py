@@ -62,6 +62,7 @@ class NetConfig:
     n_fc: int = 3
     dropout: float = 0.5
     box_outputs: int = 4
+    box_dropout: bool = False
 
     def __post_init__(self) -> None:
         if self.pool not in POOL_KINDS:
@@ -125,11 +126,20 @@ class FrustumNet(nn.Module):
 
     def head(self, f: torch.Tensor, mc: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, F) features -> (logits (B, C), t (B, 4)); dropout active if training or `mc`."""
-        active = self.training or mc
+        active = (self.training or mc) and self.p > 0
+        g = f
         for fc in self.fcs:
-            f = F.relu(fc(F.dropout(f, self.p, training=active)))
-        f = F.dropout(f, self.p, training=active)
-        return self.cls_out(f), self.box_out(f)
+            g = F.relu(fc(F.dropout(g, self.p, training=active)))
+        g = F.dropout(g, self.p, training=active)
+        logits = self.cls_out(g)
+        if self.cfg.box_dropout or not active:
+            return logits, self.box_out(g)
+        # box_dropout=False: the box output reads the same FC layers without dropout (the "mean network"
+        # that eval mode computes anyway), so dropout regularises and samples the class scores only.
+        h = f
+        for fc in self.fcs:
+            h = F.relu(fc(h))
+        return logits, self.box_out(h)
 
     def forward(self, x: torch.Tensor, mc: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         return self.head(self.trunk(x), mc=mc)

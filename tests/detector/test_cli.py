@@ -1,0 +1,195 @@
+"""`frustal train` and `detect` end to end (tiny stores, the real KITTI sample frames)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from detector.checkpoint import load_checkpoint
+from detector.cli import main as detect_main
+from detector.cli import ray_points_velo
+from frustal.cli import main
+
+
+def test_train_writes_checkpoint_and_metrics(tiny_checkpoint, capsys):
+    model, meta = load_checkpoint(tiny_checkpoint)
+    assert meta["class_names"] == ["Small Vehicle", "Human", "Truck", "Tram", "Misc"]
+    assert meta["normalisers"]["d_max"] == 80.0
+    assert meta["frustum"]["size"] == 16
+    assert model.cfg.size == 16
+    m = json.loads(tiny_checkpoint.with_name("tiny.metrics.json").read_text())
+    for key in ("accuracy", "per_class_accuracy", "confusion", "mse", "mse_w", "mse_l", "mse_h", "mse_d"):
+        assert key in m["metrics"]
+    assert m["metrics"]["n"] == 20
+    assert len(m["history"]["train_loss"]) == m["history"]["epochs_run"] <= 3
+
+
+def test_train_rejects_bad_override(tiny_stores, tmp_path, capsys):
+    s = tiny_stores
+    rc = main(
+        [
+            "train",
+            str(s["train"]),
+            "--val",
+            str(s["val"]),
+            "--test",
+            str(s["test"]),
+            "--out",
+            str(tmp_path / "x.pt"),
+            "--set",
+            "train.nonsense=1",
+            "--quiet",
+        ]
+    )
+    assert rc == 1
+    assert "nonsense" in capsys.readouterr().err
+
+
+def test_ray_points_at_distance(kitti_sample):
+    from kitti import KittiDataset
+
+    calib = KittiDataset(kitti_sample).calib("000001")
+    uv = np.array([[600.0, 180.0], [100.0, 300.0], [1200.0, 200.0]])
+    d = np.array([10.0, 25.0, 60.0])
+    rect = ray_points_velo(calib, uv, d)
+    assert np.allclose(np.linalg.norm(calib.rect_to_velo(rect), axis=1), d, atol=1e-6)
+    uv_back, z = calib.rect_to_image(rect)
+    assert np.allclose(uv_back, uv, atol=1e-6) and (z > 0).all()
+
+
+def _read_all(out_dir):
+    from kitti import read_labels
+
+    files = sorted(out_dir.glob("*.txt"))
+    return files, [read_labels(f) for f in files]
+
+
+def test_detect_gt_on_real_frames(kitti_sample, tiny_checkpoint, tmp_path, capsys):
+    out = tmp_path / "pred"
+    rc = main(
+        [
+            "detect",
+            str(kitti_sample),
+            "--proposals",
+            "gt",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--out",
+            str(out),
+            "--mc-samples",
+            "4",
+        ]
+    )
+    assert rc == 0
+    files, labels = _read_all(out)
+    assert [f.stem for f in files] == ["000000", "000001", "000002", "000003"]
+    n_lines = 0
+    for f, lab in zip(files, labels):
+        for line in f.read_text().splitlines():
+            fields = line.split()
+            assert len(fields) == 16
+            assert fields[0] in ("Car", "Pedestrian", "Truck", "Tram", "Misc")
+            assert fields[1] == "-1.00" and fields[2] == "-1" and fields[14] == "-10.00"
+            n_lines += 1
+        assert lab.score is not None and ((lab.score >= 0) & (lab.score <= 1)).all()
+        assert (lab.hwl >= 0).all()
+        # the bbox is the labelled box (gt proposals, clipped to the image)
+        gt = json.loads((out / f"{f.stem}.json").read_text())
+        assert len(gt["detections"]) == len(lab)
+        for det in gt["detections"]:
+            assert det["entropy"] >= 0 and det["mutual_information"] >= 0
+            assert len(det["mc_mean_probs"]) == 5
+    assert n_lines == 7  # 7 labelled objects, no Background class in this checkpoint
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 4 and summary["proposals"] == 7
+    assert summary["matched_objects"]["n"] == 7
+    objs = json.loads((out / "objects.json").read_text())
+    assert {o["kitti_type"] for o in objs} == {"Pedestrian", "Truck", "Car", "Cyclist", "Misc"}
+    assert "matched objects 7" in capsys.readouterr().out
+
+
+def test_detect_location_on_ray(kitti_sample, tiny_checkpoint, tmp_path):
+    from kitti import KittiDataset
+
+    out = tmp_path / "pred"
+    assert (
+        detect_main(
+            [
+                str(kitti_sample),
+                "--proposals",
+                "gt",
+                "--checkpoint",
+                str(tiny_checkpoint),
+                "--out",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    ds = KittiDataset(kitti_sample)
+    _, labels = _read_all(out)
+    objs = json.loads((out / "objects.json").read_text())
+    for fid, lab in zip(ds.ids(), labels):
+        calib = ds.calib(fid)
+        centre = lab.centers_rect  # bottom centre lifted by h/2
+        uv, z = calib.rect_to_image(centre)
+        box_c = (lab.box2d[:, :2] + lab.box2d[:, 2:]) / 2
+        assert np.allclose(uv, box_c, atol=1.0)  # the file rounds to 1 cm: ~1 px at 8 m
+        d = np.linalg.norm(calib.rect_to_velo(centre), axis=1)
+        d_pred = [o["d_pred"] for o in objs if o["frame"] == fid]
+        assert np.allclose(d, np.maximum(d_pred, 0.0), atol=0.05)
+
+
+def test_detect_gt_needs_labels(kitti_sample, tiny_checkpoint, tmp_path, capsys):
+    # a copy of the sample without label_2 (symlinks; the frames stay in ../shared)
+    root = tmp_path / "nolabels" / "training"
+    root.mkdir(parents=True)
+    for kind in ("calib", "image_2", "velodyne"):
+        os.symlink(kitti_sample / "training" / kind, root / kind)
+    rc = main(
+        [
+            "detect",
+            str(root.parent),
+            "--proposals",
+            "gt",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--out",
+            str(tmp_path / "p"),
+        ]
+    )
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "needs labels" in err and "000000" in err
+
+
+def test_detect_corrupt_checkpoint_is_one_line_error(kitti_sample, tmp_path, capsys):
+    bad = tmp_path / "broken.pt"
+    bad.write_bytes(b"\x00" * 100)
+    rc = detect_main(
+        [str(kitti_sample), "--proposals", "gt", "--checkpoint", str(bad), "--out", str(tmp_path / "p")]
+    )
+    assert rc == 1
+    assert "broken.pt" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("t", ["-1"])
+def test_detect_bad_mc_samples(kitti_sample, tiny_checkpoint, tmp_path, capsys, t):
+    rc = detect_main(
+        [
+            str(kitti_sample),
+            "--proposals",
+            "gt",
+            "--checkpoint",
+            str(tiny_checkpoint),
+            "--out",
+            str(tmp_path / "p"),
+            "--mc-samples",
+            t,
+        ]
+    )
+    assert rc == 1

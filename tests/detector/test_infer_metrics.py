@@ -1,0 +1,87 @@
+"""Inference shapes (N, C, S), MC-dropout, uncertainty measures, evaluate()."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from detector.infer import entropy, mutual_information, predict, predict_boxes, predict_probs
+from detector.metrics import evaluate, format_metrics
+from detector.model import FrustumNet, NetConfig
+
+
+def _net():
+    torch.manual_seed(0)
+    return FrustumNet(NetConfig(size=16, num_classes=5)).eval()
+
+
+def test_predict_shapes_and_mc():
+    net = _net()
+    maps = np.random.default_rng(0).random((7, 2, 16, 16)).astype(np.float16)  # float16 like a store
+    p1 = predict_probs(net, maps, batch_size=3)
+    assert p1.shape == (7, 5, 1) and p1.dtype == np.float32
+    assert np.allclose(p1.sum(1), 1, atol=1e-5)
+    pm = predict_probs(net, maps, mc_samples=6, batch_size=3)
+    assert pm.shape == (7, 5, 6)
+    assert np.allclose(pm.sum(1), 1, atol=1e-5)
+    assert pm.std(axis=2).max() > 0  # the samples differ
+    assert predict_boxes(net, maps).shape == (7, 4)
+    # batching does not change the deterministic pass
+    assert np.allclose(predict_probs(net, maps, batch_size=7), p1, atol=1e-6)
+    assert not net.training
+    out = predict(net, maps[:0])
+    assert out["probs"].shape == (0, 5) and out["boxes"].shape == (0, 4)
+
+
+def test_mc_reproducible_with_seed():
+    net = _net()
+    maps = np.random.default_rng(1).random((4, 2, 16, 16)).astype(np.float32)
+    a = predict(net, maps, mc_samples=5, generator_seed=9)["mc_probs"]
+    b = predict(net, maps, mc_samples=5, generator_seed=9)["mc_probs"]
+    assert np.array_equal(a, b)
+
+
+def test_wrong_map_size():
+    with pytest.raises(ValueError, match="expects"):
+        predict_probs(_net(), np.zeros((2, 2, 20, 20), np.float32))
+
+
+def test_entropy_and_mutual_information():
+    certain = np.zeros((1, 3, 4))
+    certain[0, 0] = 1
+    disagree = np.zeros((1, 3, 2))
+    disagree[0, 0, 0] = disagree[0, 1, 1] = 1  # two confident samples that disagree
+    uniform = np.full((1, 3, 4), 1 / 3)
+    assert entropy(certain)[0] == pytest.approx(0, abs=1e-9)
+    assert mutual_information(certain)[0] == pytest.approx(0, abs=1e-9)
+    assert entropy(disagree)[0] == pytest.approx(np.log(2))
+    assert mutual_information(disagree)[0] == pytest.approx(np.log(2))
+    assert entropy(uniform)[0] == pytest.approx(np.log(3))
+    assert mutual_information(uniform)[0] == pytest.approx(0, abs=1e-9)
+
+
+def test_evaluate_known_answer():
+    probs = np.eye(3)[[0, 1, 1, 2]]  # predictions 0 1 1 2
+    labels = np.array([0, 1, 2, 2])
+    targets = np.array([[0.1, 0.2, 0.3, 0.5]] * 3 + [[0, 0, 0, 0]])
+    boxes = targets + np.array([[0.1, 0, 0, 0.05], [0, 0, 0, 0], [0, 0, 0, 0.5], [7, 7, 7, 7]])
+    m = evaluate(probs, boxes, labels, targets, background=2, class_names=["a", "b", "Background"])
+    assert m["accuracy"] == 0.75
+    assert m["per_class_accuracy"] == {"a": 1.0, "b": 1.0, "Background": 0.5}
+    assert m["confusion"] == [[1, 0, 0], [0, 1, 0], [0, 1, 1]]
+    # MSE over the object rows 0 and 1 only (label 2 = Background is left out)
+    assert m["mse_w"] == pytest.approx(0.01 / 2)
+    assert m["mse_d"] == pytest.approx(0.0025 / 2)
+    assert m["mse"] == pytest.approx((0.005 + 0.00125) / 4)
+    assert m["median_rel_d"] == pytest.approx(0.05)  # 0.05/0.5 and 0 -> median 0.05
+    assert m["n_objects"] == 2
+    assert "accuracy 0.7500" in format_metrics(m)
+    # (N, C, S) probs are averaged over S
+    m3 = evaluate(np.repeat(probs[:, :, None], 2, axis=2), boxes, labels, targets, 2, ["a", "b", "c"])
+    assert m3["accuracy"] == 0.75
+
+
+def test_evaluate_shape_mismatch():
+    with pytest.raises(ValueError, match="disagree"):
+        evaluate(np.zeros((3, 2)), np.zeros((2, 4)), np.zeros(3), np.zeros((3, 4)), None)

@@ -1,0 +1,108 @@
+"""Training: overfits a tiny store, deterministic given a seed, box loss ignores Background, ensembles."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from detector.infer import predict
+from detector.model import NetConfig
+from detector.train import TrainConfig, detection_loss, train_ensemble, train_network
+
+
+def test_overfits_a_tiny_store(tiny_stores, tiny):
+    from frustum.store import open_store
+
+    store = open_store(tiny_stores["train"])
+    cfg = NetConfig(size=tiny.size)
+    model, hist = train_network(store, None, cfg, TrainConfig(epochs=60, batch_size=8, patience=0), seed=0)
+    out = predict(model, store.maps)
+    acc = (out["probs"].argmax(1) == store.labels).mean()
+    mse = ((out["boxes"] - store.targets) ** 2).mean()
+    assert acc == 1.0
+    # far below the MSE of always predicting the mean target (what an untrained head converges to)
+    baseline = ((store.targets - store.targets.mean(0)) ** 2).mean()
+    assert mse < 0.2 * baseline, (mse, baseline)
+    assert hist["train_loss"][-1] < hist["train_loss"][0] / 5
+    assert hist["epochs_run"] == 60
+
+
+def test_deterministic_given_a_seed(tiny):
+    maps, labels, targets = tiny.make(30)
+    data = tiny.Data(maps, labels, targets)
+    cfg, tc = NetConfig(size=tiny.size), TrainConfig(epochs=2, batch_size=8, num_threads=1)
+    m1, h1 = train_network(data, data, cfg, tc, seed=3)
+    m2, h2 = train_network(data, data, cfg, tc, seed=3)
+    m3, _ = train_network(data, data, cfg, tc, seed=4)
+    s1, s2, s3 = m1.state_dict(), m2.state_dict(), m3.state_dict()
+    assert all(torch.equal(s1[k], s2[k]) for k in s1)
+    assert h1["train_loss"] == h2["train_loss"]
+    assert not all(torch.equal(s1[k], s3[k]) for k in s1)
+
+
+def test_early_stopping_returns_best_epoch(tiny):
+    maps, labels, targets = tiny.make(30)
+    rng = np.random.default_rng(5)
+    # validation labels are noise: the validation loss rises soon, so patience 2 stops the run early
+    val = tiny.Data(maps, rng.permutation(labels), targets)
+    _, hist = train_network(
+        tiny.Data(maps, labels, targets),
+        val,
+        NetConfig(size=tiny.size),
+        TrainConfig(epochs=60, batch_size=8, patience=2),
+        seed=0,
+    )
+    assert hist["epochs_run"] < 60
+    assert hist["best_epoch"] == int(np.argmin(hist["val_loss"])) + 1
+    assert hist["epochs_run"] == hist["best_epoch"] + 2
+
+
+def test_box_loss_only_on_objects():
+    logits = torch.zeros(4, 3)
+    box = torch.zeros(4, 4)
+    labels = torch.tensor([0, 1, 2, 2])
+    targets = torch.tensor([[0.5] * 4, [0.5] * 4, [9.0] * 4, [9.0] * 4])
+    _, _, mse = detection_loss(logits, box, labels, targets, background=2, box_weight=1.0)
+    assert torch.isclose(mse, torch.tensor(0.25))  # Background rows (target 9) are ignored
+    _, _, mse_all_bg = detection_loss(logits, box, torch.tensor([2, 2, 2, 2]), targets, 2, 1.0)
+    assert float(mse_all_bg) == 0.0
+    _, _, mse_no_bg = detection_loss(logits, box, labels, targets, background=None, box_weight=1.0)
+    assert float(mse_no_bg) > 1.0
+
+
+def test_trains_with_background_class(tiny):
+    maps, labels, targets = tiny.make(36, num_classes=6, background=5)
+    data = tiny.Data(maps, labels, targets, background=5)
+    model, _ = train_network(
+        data, None, NetConfig(size=tiny.size, num_classes=6), TrainConfig(epochs=2, batch_size=8), seed=0
+    )
+    assert predict(model, maps)["probs"].shape == (36, 6)
+
+
+def test_label_out_of_range_is_a_clear_error(tiny):
+    maps, labels, targets = tiny.make(10)
+    import pytest
+
+    with pytest.raises(ValueError, match="classes"):
+        train_network(
+            tiny.Data(maps, labels, targets),
+            None,
+            NetConfig(size=tiny.size, num_classes=3),
+            TrainConfig(epochs=1),
+            seed=0,
+        )
+
+
+def test_ensemble_processes_match_sequential(tiny):
+    # Same seeds, one thread each: the worker processes train exactly the sequential networks.
+    maps, labels, targets = tiny.make(20)
+    data = tiny.Data(maps, labels, targets)
+    cfg, tc = NetConfig(size=tiny.size), TrainConfig(epochs=1, batch_size=10, num_threads=1)
+    seq = train_ensemble(data, data, cfg, tc, members=2, seeds=[1, 2], strategy="sequential")
+    par = train_ensemble(data, data, cfg, tc, members=2, seeds=[1, 2], strategy="processes", workers=2)
+    assert len(seq) == len(par) == 2
+    for a, b in zip(seq, par):
+        sa, sb = a.state_dict(), b.state_dict()
+        assert all(torch.allclose(sa[k], sb[k]) for k in sa)
+    sa, sb = seq[0].state_dict(), seq[1].state_dict()
+    assert not all(torch.equal(sa[k], sb[k]) for k in sa)
