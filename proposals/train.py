@@ -26,6 +26,7 @@ Output folder: ``model.pt`` (torch state + config), ``frustal_det.onnx`` and its
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import shlex
@@ -152,6 +153,32 @@ class CachedSplit:
     dontcare: list[np.ndarray]
 
 
+def split_ids(ds: KittiDataset, split: str, settle_s: float = 30.0) -> list[str]:
+    """Frame ids of a split; ``available`` means every frame whose image, label, calib and velodyne
+    files exist and have not changed for ``settle_s`` seconds (a dataset still being generated)."""
+    if split != "available":
+        return ds.ids(split)
+    now = time.time()
+    out = []
+    for fid in ds.all_ids:
+        paths = [ds.path(k, fid) for k in ("image_2", "label_2", "calib", "velodyne")]
+        if all(p.is_file() and now - p.stat().st_mtime > settle_s for p in paths):
+            out.append(fid)
+    return out
+
+
+def merge_caches(parts: list[CachedSplit]) -> CachedSplit:
+    """One in-memory split of several (uint8 images: ~0.37 MB a frame at 640x192)."""
+    if len(parts) == 1:
+        return parts[0]
+    return CachedSplit(
+        [i for p in parts for i in p.ids],
+        np.concatenate([np.asarray(p.images) for p in parts]),
+        [b for p in parts for b in p.boxes],
+        [d for p in parts for d in p.dontcare],
+    )
+
+
 def build_cache(data: Path, split: str, cfg: DetConfig, cache_dir: Path) -> CachedSplit:
     """Decode and letterbox a split's images once (uint8 npy, memory-mapped afterwards) with their boxes.
     Objects of paper classes the model does not learn are treated like DontCare (not negatives)."""
@@ -160,10 +187,10 @@ def build_cache(data: Path, split: str, cfg: DetConfig, cache_dir: Path) -> Cach
     from proposals.dnn import prepare_input
 
     ds = KittiDataset(data)
-    ids = ds.ids(split)
+    ids = split_ids(ds, split)
     w, h = cfg.input_size
     cache_dir.mkdir(parents=True, exist_ok=True)
-    stem = cache_dir / f"{Path(split).stem}_{w}x{h}"
+    stem = cache_dir / f"{ds.root.name}_{Path(split).stem}_{w}x{h}"
     img_path, meta_path = stem.with_suffix(".npy"), stem.with_suffix(".json")
     if img_path.is_file() and meta_path.is_file():
         meta = json.loads(meta_path.read_text())
@@ -375,7 +402,7 @@ def make_batch(
 
 
 def train(
-    data: Path,
+    data: Path | list[Path],
     out: Path,
     cfg: DetConfig,
     tc: TrainConfig,
@@ -396,17 +423,32 @@ def train(
     if cfg.input_size[0] % 32 or cfg.input_size[1] % 32:
         raise ValueError(f"--input-size {cfg.input_size}: width and height must be multiples of 32")
     t0 = time.time()
-    cache = build_cache(data, split, cfg, out / "cache")
+    roots = [data] if isinstance(data, (str, Path)) else list(data)
+    parts = [build_cache(Path(r), split, cfg, out / "cache") for r in roots]
+    datasets = [
+        {
+            "root": str(Path(r).resolve()),
+            "split": split,
+            "frames": len(p.ids),
+            "ids_sha1": hashlib.sha1(" ".join(p.ids).encode()).hexdigest()[:12],
+            "first_last": [p.ids[0], p.ids[-1]] if p.ids else None,
+            "synth": _synth_info(Path(r)),
+        }
+        for r, p in zip(roots, parts)
+    ]
+    cache = merge_caches(parts)
     n = len(cache.ids)
     if n == 0:
         raise ValueError(f"split {split!r} of {data} has no frames")
     n_obj = {c: int(sum((b[:, 4] == i).sum() for b in cache.boxes)) for i, c in enumerate(cfg.classes)}
     log(f"train-proposer: {n} frames, objects {n_obj}, cache {time.time() - t0:.0f} s")
     net = build_net(cfg)
+    stages: list = []
     if init is not None:
         state = torch.load(init, map_location="cpu", weights_only=False)
         net.load_state_dict(state["state_dict"])
-        log(f"train-proposer: initialised from {init}")
+        stages = list(state.get("stages", []))
+        log(f"train-proposer: initialised from {init} ({len(stages)} earlier stage(s))")
     opt = torch.optim.AdamW(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     budget = tc.minutes * 60.0
     iters_per_epoch = max(1, n // tc.batch_size)
@@ -461,9 +503,23 @@ def train(
             "train_seconds": time.time() - t_start,
             "frames": n,
             "objects": n_obj,
+            "datasets": datasets,
         }
     )
-    torch.save({"state_dict": net.state_dict(), "config": asdict(cfg)}, out / "model.pt")
+    stage = {
+        "datasets": datasets,
+        "train_config": asdict(tc),
+        "iterations": it,
+        "epochs": epoch,
+        "train_seconds": round(time.time() - t_start, 1),
+        "objects": n_obj,
+        "final_loss": history["loss"][-1] if history["loss"] else None,
+        "init": str(init) if init else None,
+        "command": _command(),
+    }
+    stages.append(stage)
+    history["stages"] = stages
+    torch.save({"state_dict": net.state_dict(), "config": asdict(cfg), "stages": stages}, out / "model.pt")
     (out / "history.json").write_text(json.dumps(history, indent=1) + "\n")
     return history
 
@@ -537,9 +593,16 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("data", type=Path, help="KITTI-layout dataset with labels (e.g. frustal synth)")
+    parser.add_argument(
+        "data", type=Path, nargs="+", help="KITTI-layout dataset(s) with labels (e.g. made by frustal synth)"
+    )
     parser.add_argument("--out", type=Path, required=True, help="output folder (model.pt, ONNX, card)")
-    parser.add_argument("--split", default="train", help="training split (default train)")
+    parser.add_argument(
+        "--split",
+        default="train",
+        help="training split of every dataset (default train; 'available': every "
+        "complete frame, for a dataset still being generated)",
+    )
     parser.add_argument(
         "--classes",
         default="Small Vehicle,Human",
@@ -585,31 +648,20 @@ def run_from_args(args: argparse.Namespace) -> int:
     if args.export_only:
         if args.init is None:
             raise ValueError("--export-only needs --init MODEL.pt")
-        history = {}
         net, cfg = load_trained(args.init)
     else:
-        history = train(args.data, args.out, cfg, tc, args.split, args.init)
+        train(args.data, args.out, cfg, tc, args.split, args.init)
         net, cfg = load_trained(args.out / "model.pt")
     onnx_path = args.out / "frustal_det.onnx"
     export_onnx(net, cfg, onnx_path)
-    ds = KittiDataset(args.data)
-    split_file = (
-        Path(args.split) if Path(args.split).is_file() else ds.root / "ImageSets" / f"{args.split}.txt"
+    state = torch.load(
+        args.init if args.export_only else args.out / "model.pt", map_location="cpu", weights_only=False
     )
     provenance = {
-        "command": "frustal train-proposer " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-        if len(sys.argv) > 2 and sys.argv[1] == "train-proposer"
-        else None,
-        "data": str(args.data),
-        "split": args.split,
-        "split_frames": len(ds.ids(args.split)),
-        "split_file_head": split_file.read_text().split()[:3] if split_file.is_file() else None,
-        "synth_info": _synth_info(ds.root),
-        "train_seed": args.seed,
+        "how": "frustal train-proposer, once per stage below (each stage continues from the previous "
+        "model.pt with --init); the synthetic datasets come from `frustal synth ROOT --frames N --seed S`",
         "config": asdict(cfg),
-        "train_config": asdict(tc),
-        "train": {k: history.get(k) for k in ("iterations", "epochs", "train_seconds", "frames", "objects")},
-        "final_loss": history["loss"][-1] if history.get("loss") else None,
+        "stages": state.get("stages", []),
         "torch": str(torch.__version__),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
@@ -618,6 +670,12 @@ def run_from_args(args: argparse.Namespace) -> int:
     size_mb = onnx_path.stat().st_size / 1e6
     print(f"train-proposer: wrote {onnx_path} ({size_mb:.2f} MB) and {args.out / 'frustal_det.yaml'}")
     return 0
+
+
+def _command() -> str | None:
+    if len(sys.argv) > 1 and sys.argv[1] == "train-proposer":
+        return "frustal " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    return None
 
 
 def _synth_info(root: Path) -> dict | None:

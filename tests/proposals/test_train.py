@@ -120,7 +120,7 @@ def test_train_export_and_cv2_dnn_agree(tmp_path) -> None:
     src = DnnSource(out / "frustal_det.yaml")
     boxes = src.detect(np.full((75, 248, 3), 100, np.uint8))
     assert boxes.xyxy.shape[1] == 4 and set(boxes.classes) <= {0, 1}
-    assert src.card.provenance["train_config"]["crop_width"] == 64
+    assert src.card.provenance["stages"][-1]["train_config"]["crop_width"] == 64
 
 
 def test_net_output_shapes() -> None:
