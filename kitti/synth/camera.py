@@ -139,6 +139,51 @@ def camera_rays(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return origin.astype(np.float32), np.ascontiguousarray(d_velo.astype(np.float32))
 
 
+@dataclass(frozen=True)
+class _CameraCache:
+    """Per-image-size constants: the ray tensor (zero-copy over `rays`), the camera centre in W,
+    unit view directions in W (H*W,3), the vignetting map and a sensor-noise tile."""
+
+    rays: np.ndarray
+    tensor: object
+    origin_W: np.ndarray
+    dirs_W: np.ndarray
+    dirs_W_unit: np.ndarray
+    vignette: np.ndarray
+    noise: np.ndarray
+
+
+@lru_cache(maxsize=2)
+def _camera_cache(width: int, height: int) -> _CameraCache:
+    import open3d as o3d
+
+    origin, dirs = camera_rays(width, height)
+    rays = np.empty((len(dirs), 6), dtype=np.float32)
+    rays[:, :3] = origin
+    rays[:, 3:] = dirs
+    fr = frames()
+    R = fr.T_W_from_velo[:3, :3]
+    origin_W = (R @ origin.astype(np.float64) + fr.T_W_from_velo[:3, 3]).astype(np.float32)
+    dirs_W = (dirs.astype(np.float64) @ R.T).astype(np.float32)
+    unit = dirs_W / np.linalg.norm(dirs_W, axis=1, keepdims=True)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    r2 = ((xx - width / 2) / (width / 2)) ** 2 * 0.6 + ((yy - height / 2) / (height / 2)) ** 2 * 0.25
+    vignette = (1.0 - 0.18 * r2).astype(np.float32)
+    noise = np.random.default_rng(12345).normal(0, 1.0, (height + 32, width + 32, 3)).astype(np.float32)
+    return _CameraCache(rays, o3d.core.Tensor.from_numpy(rays), origin_W, dirs_W, unit, vignette, noise)
+
+
+def _tone_lut() -> np.ndarray:
+    """uint8 LUT over linear radiance in [0, 4) (4096 bins): soft shoulder, then gamma 2.2."""
+    x = (np.arange(4096, dtype=np.float64) + 0.5) / 1024.0
+    y = x / (1.0 + 0.35 * x)
+    y = np.power(np.clip(y * 1.3, 0, 1), 1 / 2.2)
+    return y.astype(np.float32)
+
+
+_LUT = _tone_lut()
+
+
 def sky_colour(light: Lighting, d_W: np.ndarray, rng_seed: int, clouds: bool = True) -> np.ndarray:
     """(N,3) linear sky radiance for unit view directions d_W (N,3) in W."""
     el = np.clip(d_W[:, 2], -0.2, 1.0)
@@ -161,16 +206,108 @@ def sky_colour(light: Lighting, d_W: np.ndarray, rng_seed: int, clouds: bool = T
     return c
 
 
-def _vertex_normals(mesh: SceneMesh, verts_velo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Face normals (F,3) and area-weighted vertex normals (V,3), velodyne frame."""
+def _normals(mesh: SceneMesh) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals (F,3) and area-weighted unit vertex normals (V,3), float32, W frame."""
     f = mesh.faces
-    a, b, c = verts_velo[f[:, 0]], verts_velo[f[:, 1]], verts_velo[f[:, 2]]
-    fn = np.cross(b - a, c - a)
-    vn = np.zeros_like(verts_velo)
+    v = mesh.vertices
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    vn = np.zeros_like(v)
     for k in range(3):
-        np.add.at(vn, f[:, k], fn)
+        vn += np.stack([np.bincount(f[:, k], weights=fn[:, c], minlength=len(v)) for c in range(3)], 1)
     vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-    return fn, vn
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-12)
+    return fn.astype(np.float32), vn.astype(np.float32)
+
+
+@lru_cache(maxsize=2)
+def _coarse_index(width: int, height: int):
+    """Index arrays of the 2x-subsampled primary-ray grid: the coarse pixels' flat full-res indices
+    (Nc,), the coarse grid shape, and for every full-res pixel its 4 coarse neighbours (4, H*W)."""
+    import open3d as o3d
+
+    Hc, Wc = (height + 1) // 2, (width + 1) // 2
+    v, u = np.mgrid[0:height, 0:width]
+    coarse_full = (v[::2, ::2] * width + u[::2, ::2]).ravel()
+    r0, r1 = v // 2, np.minimum((v + 1) // 2, Hc - 1)
+    c0, c1 = u // 2, np.minimum((u + 1) // 2, Wc - 1)
+    nb = np.stack(
+        [(r0 * Wc + c0).ravel(), (r0 * Wc + c1).ravel(), (r1 * Wc + c0).ravel(), (r1 * Wc + c1).ravel()]
+    )
+    rays = np.ascontiguousarray(_camera_cache(width, height).rays[coarse_full])
+    return coarse_full, (Hc, Wc), nb, rays, o3d.core.Tensor.from_numpy(rays)
+
+
+def _cast_primary(scene, cc: _CameraCache, mesh: SceneMesh, fn: np.ndarray, W_: int, H_: int):
+    """First hits of every pixel's ray: (t (H*W,) float32, triangle (H*W,) int64 (-1 = sky),
+    barycentric uv (H*W,2) float32, valid where a ray was actually cast).
+
+    Rays are cast on a 2x-subsampled grid first; a pixel whose four coarse neighbours all hit the same
+    flat surface (same plane, material, colour and instance; never a smooth-shaded part) gets its
+    hit by intersecting its ray with that plane; every other pixel (edges, round parts) is cast
+    exactly. About 40% of the rays for the same picture."""
+    import open3d as o3d
+
+    coarse_full, (Hc, Wc), nb, _, ctensor = _coarse_index(W_, H_)
+    ans = scene.cast_rays(ctensor, nthreads=1)
+    ct = ans["t_hit"].numpy()
+    cprim = ans["primitive_ids"].numpy().astype(np.int64)
+    chit = np.isfinite(ct)
+    cprim[~chit] = -1
+    # surface group of each triangle: plane (normal, offset), material, colour, instance
+    v0 = mesh.vertices[mesh.faces[:, 0]]
+    off = np.einsum("ij,ij->i", fn.astype(np.float64), v0)
+    cols = [
+        np.round(fn * 2000).astype(np.int64),
+        np.round(off * 200)[:, None].astype(np.int64),
+        mesh.mat[:, None].astype(np.int64),
+        mesh.instance[:, None].astype(np.int64),
+        np.round(mesh.colour * 255).astype(np.int64),
+    ]
+    h = np.zeros(len(fn), dtype=np.int64)
+    with np.errstate(over="ignore"):
+        for c in np.concatenate(cols, axis=1).T:  # polynomial hash of the row (collisions ~2^-64)
+            h = h * np.int64(1000003) + c
+    _, group = np.unique(h, return_inverse=True)
+    group = group.astype(np.int64)
+    key = np.full(len(ct), -1, dtype=np.int64)
+    key[chit] = group[cprim[chit]]
+    sm = chit & SMOOTH[mesh.mat[np.maximum(cprim, 0)]]
+    key[sm] = -2 - np.nonzero(sm)[0]  # never equal to a neighbour: cast exactly
+    k0 = key[nb[0]]
+    same = (k0 == key[nb[1]]) & (k0 == key[nb[2]]) & (k0 == key[nb[3]]) & (k0 >= -1)
+    n = W_ * H_
+    t = np.full(n, np.inf, dtype=np.float32)
+    tri = np.full(n, -1, dtype=np.int64)
+    uv = np.zeros((n, 2), dtype=np.float32)
+    # coarse pixels are exact
+    t[coarse_full] = ct
+    tri[coarse_full] = cprim
+    uv[coarse_full] = ans["primitive_uvs"].numpy()
+    is_coarse = np.zeros(n, dtype=bool)
+    is_coarse[coarse_full] = True
+    # flat interiors: ray-plane intersection
+    flat = np.nonzero(same & ~is_coarse & (k0 >= 0))[0]
+    if len(flat):
+        ftri = cprim[nb[0, flat]]
+        nrm = fn[ftri]
+        denom = np.einsum("ij,ij->i", nrm, cc.dirs_W[flat])
+        tt = (off[ftri] - nrm @ cc.origin_W.astype(np.float64)) / np.where(np.abs(denom) > 1e-9, denom, 1e-9)
+        t[flat] = tt
+        tri[flat] = ftri
+    # everything else: cast
+    rest = np.nonzero(~same & ~is_coarse)[0]
+    if len(rest):
+        rays = cc.rays[rest]
+        a2 = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=1)
+        rt = a2["t_hit"].numpy()
+        rp = a2["primitive_ids"].numpy().astype(np.int64)
+        rh = np.isfinite(rt)
+        rp[~rh] = -1
+        t[rest] = rt
+        tri[rest] = rp
+        uv[rest] = a2["primitive_uvs"].numpy()
+    t[tri < 0] = np.inf
+    return t, tri, uv
 
 
 @dataclass
@@ -186,76 +323,94 @@ class Rendered:
 def render(
     scene,
     mesh: SceneMesh,
-    verts_velo: np.ndarray,
     road: Road,
     light: Lighting,
     seed: int,
     size: tuple[int, int] = IMAGE_SIZE,
     shadows: bool = True,
+    timings: dict | None = None,
 ) -> Rendered:
     """Render image_2 of a frame.
 
-    scene: an `open3d.t.geometry.RaycastingScene` holding `verts_velo` (V,3) and `mesh.faces`.
-    road, light: the layout's; seed: texture / noise seed of the frame.
+    scene: an `open3d.t.geometry.RaycastingScene` holding the mesh in the velodyne frame.
+    road, light: the layout's; seed: texture / noise seed of the frame. timings: filled with the
+    seconds of each step when given.
     """
+    import time
+
     import cv2
     import open3d as o3d
 
+    tic = time.perf_counter()
     W_, H_ = size
-    origin, dirs = camera_rays(W_, H_)
-    rays = np.empty((len(dirs), 6), dtype=np.float32)
-    rays[:, :3] = origin
-    rays[:, 3:] = dirs
-    ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)
-    t = ans["t_hit"].numpy()
-    prim = ans["primitive_ids"].numpy()
-    hit = np.isfinite(t)
+    cc = _camera_cache(W_, H_)
+    fn, vn = _normals(mesh)
+    t, tri_all, uv_all = _cast_primary(scene, cc, mesh, fn, W_, H_)
+    hit = tri_all >= 0
     idx = np.nonzero(hit)[0]
-    tri = prim[idx].astype(np.int64)
+    tri = tri_all[idx]
+    th = t[idx]
+    toc = time.perf_counter()
     fr = frames()
-    R_Wv = fr.T_W_from_velo[:3, :3]
-    p_velo = origin[None].astype(np.float64) + t[idx, None].astype(np.float64) * dirs[idx]
-    p_W = transform(fr.T_W_from_velo, p_velo)
-    view = dirs[idx] / np.linalg.norm(dirs[idx], axis=1, keepdims=True)
-    view_W = view @ R_Wv.T
-    n_velo = ans["primitive_normals"].numpy()[idx]
+    # hit points and normals in W (the camera is fixed: cached directions, no per-pixel transform)
+    p_W = cc.origin_W[None] + th[:, None] * cc.dirs_W[idx]
+    view_W = cc.dirs_W_unit[idx]
+    n_W = fn[tri]
     mat = mesh.mat[tri]
     smooth = SMOOTH[mat]
     if smooth.any():
-        _, vn = _vertex_normals(mesh, verts_velo)
-        uvw = ans["primitive_uvs"].numpy()[idx[smooth]]
+        uvw = uv_all[idx[smooth]]
         fs = mesh.faces[tri[smooth]]
         b0 = 1.0 - uvw[:, 0] - uvw[:, 1]
         ns = vn[fs[:, 0]] * b0[:, None] + vn[fs[:, 1]] * uvw[:, 0:1] + vn[fs[:, 2]] * uvw[:, 1:2]
-        n_velo = n_velo.copy()
-        n_velo[smooth] = ns
-    n_W = n_velo @ R_Wv.T
-    n_W /= np.maximum(np.linalg.norm(n_W, axis=1, keepdims=True), 1e-9)
+        ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-9)
+        n_W[smooth] = ns
     facing = np.einsum("ij,ij->i", n_W, view_W)
     n_W[facing > 0] *= -1.0
-    albedo, _refl, gloss = surface(mat, mesh.colour[tri], mesh.aux[tri], p_W, n_W, road, seed)
+    albedo, gloss = surface(mat, mesh.colour[tri], mesh.aux[tri], p_W, n_W, road, seed, want="albedo")
+    t_tex = time.perf_counter()
 
-    sun = np.array(light.sun_dir, np.float64)
+    sun = np.array(light.sun_dir, np.float32)
     ndl = np.clip(n_W @ sun, 0.0, 1.0)
-    lit = ndl > 0
     shadow = np.ones(len(idx), dtype=np.float32)
-    if shadows and not light.overcast and lit.any():
-        sun_velo = fr.T_velo_from_W[:3, :3] @ sun
-        li = np.nonzero(lit)[0]
-        srays = np.empty((len(li), 6), dtype=np.float32)
-        srays[:, :3] = p_velo[li] + 0.03 * (n_W[li] @ R_Wv)  # n in velo frame: R_Wv^T n_W
-        srays[:, 3:] = sun_velo
-        occl = scene.test_occlusions(o3d.core.Tensor(srays), tnear=0.0, tfar=300.0, nthreads=1).numpy()
-        shadow[li[occl.astype(bool)]] = 0.0
+    if shadows and not light.overcast:
+        # shadow rays on every other pixel and row, bilinearly spread: a soft penumbra for a quarter
+        # of the rays
+        full = np.zeros(H_ * W_, dtype=np.float32)
+        sub = np.zeros((H_ * W_,), dtype=bool)
+        sub.reshape(H_, W_)[::2, ::2] = True
+        pick = sub[idx] & (ndl > 0)
+        li = np.nonzero(pick)[0]
+        if len(li):
+            R_vW = fr.T_velo_from_W[:3, :3].astype(np.float32)
+            p_velo = (p_W[li] + 0.03 * n_W[li]) @ R_vW.T + fr.T_velo_from_W[:3, 3].astype(np.float32)
+            srays = np.empty((len(li), 6), dtype=np.float32)
+            srays[:, :3] = p_velo
+            srays[:, 3:] = R_vW @ sun
+            occl = scene.test_occlusions(
+                o3d.core.Tensor.from_numpy(srays), tnear=0.0, tfar=300.0, nthreads=1
+            ).numpy()
+            lit_full = np.zeros(H_ * W_, dtype=np.float32)
+            lit_full[idx[li]] = (~occl.astype(bool)).astype(np.float32)
+            small = lit_full.reshape(H_, W_)[::2, ::2]
+            wsum = np.zeros(H_ * W_, dtype=np.float32)
+            wsum[idx[sub[idx]]] = 1.0  # pixels that could cast
+            ws = wsum.reshape(H_, W_)[::2, ::2]
+            up = cv2.resize(small, (W_, H_), interpolation=cv2.INTER_LINEAR)
+            upw = cv2.resize(ws, (W_, H_), interpolation=cv2.INTER_LINEAR)
+            full = (up / np.maximum(upw, 1e-3)).ravel()
+            shadow = np.clip(full[idx], 0.0, 1.0)
+            shadow[ndl <= 0] = 0.0
+    t_sh = time.perf_counter()
     sun_rgb = np.array(light.sun_rgb, np.float32)
     sky_amb = np.array(light.sky_zenith, np.float32) * 0.5 + np.array(light.sky_horizon, np.float32) * 0.5
-    amb = light.ambient * (0.55 + 0.45 * n_W[:, 2])[:, None] * sky_amb[None]
-    bounce = 0.08 * (0.5 - 0.5 * n_W[:, 2])[:, None]
-    direct = (ndl * shadow)[:, None] * sun_rgb[None] * (0.35 if light.overcast else 1.0)
-    col = albedo * (direct + amb + bounce)
+    light_rgb = (light.ambient * (0.55 + 0.45 * n_W[:, 2]))[:, None] * sky_amb[None]
+    light_rgb += (0.08 * (0.5 - 0.5 * n_W[:, 2]))[:, None]
+    light_rgb += (ndl * shadow * (0.35 if light.overcast else 1.0))[:, None] * sun_rgb[None]
+    col = albedo * light_rgb
     # glossy reflection of the sky (paint, glass, windows) with Schlick's Fresnel term
-    g = gloss > 0
-    if g.any():
+    g = np.nonzero(gloss > 0)[0]
+    if len(g):
         v = view_W[g]
         n = n_W[g]
         cos = np.clip(-np.einsum("ij,ij->i", v, n), 0, 1)
@@ -264,35 +419,43 @@ def render(
         env = sky_colour(light, refl_dir, seed + 5, clouds=False)
         env[refl_dir[:, 2] < 0] = 0.08
         spec = np.clip(refl_dir @ sun, 0, 1) ** 80 * shadow[g] * 4.0
-        col[g] += (gloss[g] * (F + 0.1 * gloss[g]))[:, None] * env + (gloss[g] * spec)[:, None] * sun_rgb
+        gg = gloss[g]
+        col[g] += (gg * (F + 0.1 * gg))[:, None] * env + (gg * spec)[:, None] * sun_rgb
     # aerial haze towards the horizon colour
-    dist = np.linalg.norm(p_velo - origin[None], axis=1)
+    dist = th * np.linalg.norm(cc.dirs_W[idx], axis=1)
     T_h = np.exp(-light.haze * dist)[:, None]
-    col = col * T_h + np.array(light.sky_horizon, np.float32)[None] * 0.9 * (1 - T_h)
+    col = col * T_h + (np.array(light.sky_horizon, np.float32) * 0.9)[None] * (1 - T_h)
 
     img = np.empty((H_ * W_, 3), dtype=np.float32)
     img[idx] = col
     miss = np.nonzero(~hit)[0]
     if len(miss):
-        d_W = dirs[miss] @ R_Wv.T
-        d_W /= np.linalg.norm(d_W, axis=1, keepdims=True)
-        img[miss] = sky_colour(light, d_W, seed + 3)
+        img[miss] = sky_colour(light, cc.dirs_W_unit[miss], seed + 3)
     img = img.reshape(H_, W_, 3)
-    # camera: exposure, vignetting, tone curve, gamma, slight blur, noise
+    t_shade = time.perf_counter()
+    # camera: exposure, vignetting, white balance, tone curve + gamma (LUT), slight blur, noise
     rng = np.random.default_rng(seed + 99)
-    yy, xx = np.mgrid[0:H_, 0:W_]
-    r2 = ((xx - W_ / 2) / (W_ / 2)) ** 2 * 0.6 + ((yy - H_ / 2) / (H_ / 2)) ** 2 * 0.25
-    img *= (light.exposure * (1.0 - 0.18 * r2))[..., None]
     tint = np.array([rng.uniform(0.95, 1.05), 1.0, rng.uniform(0.93, 1.05)], np.float32)
-    img = img * tint
-    img = img / (1.0 + 0.35 * img)  # soft shoulder: bright sky saturates gracefully
-    img = np.power(np.clip(img * 1.3, 0, 1), 1 / 2.2)
+    img *= (cc.vignette * light.exposure)[..., None]
+    img *= tint
+    q = np.clip(img * 1024.0, 0, 4095).astype(np.int32)
+    img = _LUT[q]
     img = cv2.GaussianBlur(img, (3, 3), 0.6)
-    img += rng.normal(0, 0.012, size=img.shape).astype(np.float32)
-    image = np.clip(img * 255 + 0.5, 0, 255).astype(np.uint8)
+    oy, ox = rng.integers(0, 32, 2)
+    img += cc.noise[oy : oy + H_, ox : ox + W_] * 0.012
+    image = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
     inst = np.zeros(H_ * W_, dtype=np.int32)
     inst[idx] = mesh.instance[tri]
     depth = np.full(H_ * W_, np.inf, dtype=np.float32)
-    depth[idx] = t[idx]
+    depth[idx] = th
+    if timings is not None:
+        t_end = time.perf_counter()
+        timings.update(
+            cam_cast=toc - tic,
+            cam_texture=t_tex - toc,
+            cam_shadow=t_sh - t_tex,
+            cam_shade=t_shade - t_sh,
+            cam_post=t_end - t_shade,
+        )
     return Rendered(image, inst.reshape(H_, W_), depth.reshape(H_, W_))

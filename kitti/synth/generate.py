@@ -82,8 +82,16 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
     t1 = time.perf_counter()
     points, _inst = scan(scene, mesh, fr.T_W_from_velo, layout.road, rng, tex_seed, cfg.lidar)
     t2 = time.perf_counter()
+    timings: dict = {}
     rendered = render(
-        scene, mesh, verts_velo, layout.road, layout.lighting, tex_seed, IMAGE_SIZE, shadows=cfg.shadows
+        scene,
+        mesh,
+        layout.road,
+        layout.lighting,
+        tex_seed,
+        IMAGE_SIZE,
+        shadows=cfg.shadows,
+        timings=timings,
     )
     t3 = time.perf_counter()
     labels, stats = derive_labels(placed, mesh, fr, rendered.instance, points, cfg.rules)
@@ -97,6 +105,7 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
         t_labels=t4 - t3,
         kind=layout.road.kind,
         candidates=[o.kitti_type for o in layout.candidates],
+        **timings,
     )
     return SynthFrame(fr.calib, rendered.image, points, labels, layout, rendered.instance, stats)
 

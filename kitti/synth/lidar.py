@@ -42,7 +42,7 @@ class LidarConfig:
     range_sigma: float = 0.02
     bias_sigma: float = 0.02
     random_dropout: float = 0.04
-    detect_power: float = 0.006  # received-power scale of the detection threshold
+    detect_power: float = 0.004  # received-power scale of the detection threshold
     power_range: float = 40.0  # metres where the received power has halved (range-squared law)
     intensity_range: float = 45.0
 
@@ -77,6 +77,17 @@ def _beams(cfg: LidarConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(d[order]), laser[order]
 
 
+@lru_cache(maxsize=2)
+def _beam_tensor(cfg: LidarConfig):
+    """Rays (R,6) float32 from the origin along `_beams` and a zero-copy Open3D tensor over them."""
+    import open3d as o3d
+
+    d, _ = _beams(cfg)
+    rays = np.zeros((len(d), 6), dtype=np.float32)
+    rays[:, 3:] = d
+    return rays, o3d.core.Tensor.from_numpy(rays)
+
+
 def scan(
     scene,
     mesh: SceneMesh,
@@ -88,42 +99,45 @@ def scan(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Cast one revolution. Returns (points (N,4) float32 x, y, z, intensity in the velodyne frame,
     instance (N,) int32 of the object hit, 0 for scenery)."""
-    import open3d as o3d
-
     d, laser = _beams(cfg)
-    rays = np.zeros((len(d), 6), dtype=np.float32)
-    rays[:, 3:] = d
-    ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)
+    _, tensor = _beam_tensor(cfg)
+    ans = scene.cast_rays(tensor, nthreads=1)
     t = ans["t_hit"].numpy()
     ok = np.isfinite(t) & (t <= cfg.max_range) & (t >= cfg.min_range)
     idx = np.nonzero(ok)[0]
-    r = t[idx].astype(np.float64)
+    r = t[idx]
     tri = ans["primitive_ids"].numpy()[idx].astype(np.int64)
-    n = ans["primitive_normals"].numpy()[idx].astype(np.float64)
-    di = d[idx].astype(np.float64)
+    n = ans["primitive_normals"].numpy()[idx]
+    di = d[idx]
     cos_inc = np.abs(np.einsum("ij,ij->i", n, di))
     p_velo = di * r[:, None]
-    R = T_W_from_velo[:3, :3]
-    p_W = p_velo @ R.T + T_W_from_velo[:3, 3]
+    R = T_W_from_velo[:3, :3].astype(np.float32)
+    p_W = p_velo @ R.T + T_W_from_velo[:3, 3].astype(np.float32)
     n_W = n @ R.T
     mat = mesh.mat[tri]
-    _, refl, _ = surface(mat, mesh.colour[tri], mesh.aux[tri], p_W, n_W, road, tex_seed, want_albedo=False)
+    refl = surface(mat, mesh.colour[tri], mesh.aux[tri], p_W, n_W, road, tex_seed, want="reflectance")
     # detection: received power ~ reflectance * cos(incidence) / range^2
     power = refl * cos_inc / (1.0 + (r / cfg.power_range) ** 2)
     p_keep = (1.0 - np.exp(-power / cfg.detect_power)) * (1.0 - cfg.random_dropout)
     p_keep[mat == Mat.GLASS] *= 0.3
     keep = rng.random(len(r)) < p_keep
     # range errors: noise + the laser's fixed bias; foliage returns from inside the crown
-    bias = np.random.default_rng(_SENSOR_SEED + 2).normal(0.0, cfg.bias_sigma, 64)
-    dr = rng.normal(0.0, cfg.range_sigma, len(r)) + bias[laser[idx]]
+    bias = _laser_bias(cfg.bias_sigma)
+    dr = rng.normal(0.0, cfg.range_sigma, len(r)).astype(np.float32) + bias[laser[idx]]
     fol = mat == Mat.FOLIAGE
-    dr[fol] += rng.exponential(0.12, int(fol.sum()))
+    dr[fol] += rng.exponential(0.12, int(fol.sum())).astype(np.float32)
     r2 = r + dr
     inten = refl * (0.3 + 0.7 * cos_inc) * np.exp(-r / cfg.intensity_range) * 1.25
-    inten += rng.normal(0.0, 0.015, len(r))
+    inten += rng.normal(0.0, 0.015, len(r)).astype(np.float32)
     inten = np.clip(np.round(inten, 2), 0.0, 0.99)
     pts = np.empty((int(keep.sum()), 4), dtype=np.float32)
     pts[:, :3] = di[keep] * r2[keep, None]
     pts[:, 3] = inten[keep]
     inst = mesh.instance[tri[keep]].astype(np.int32)
     return pts, inst
+
+
+@lru_cache(maxsize=4)
+def _laser_bias(sigma: float) -> np.ndarray:
+    """(64,) fixed range bias of each laser (metres)."""
+    return np.random.default_rng(_SENSOR_SEED + 2).normal(0.0, sigma, 64).astype(np.float32)

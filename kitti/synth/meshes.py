@@ -94,6 +94,10 @@ def _templates() -> dict[str, tuple[np.ndarray, np.ndarray]]:
         "cyl6": trimesh.creation.cylinder(radius=0.5, height=1.0, sections=6),
         "sphere": trimesh.creation.icosphere(subdivisions=1, radius=0.5),
         "cone": trimesh.creation.cone(radius=0.5, height=1.0, sections=10),
+        # bicycle tyre: a ring of outer radius 0.5 and tube radius 0.06 in the xy plane
+        "ring": trimesh.creation.torus(
+            major_radius=0.44, minor_radius=0.06, major_sections=16, minor_sections=4
+        ),
     }
     return {
         k: (np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
@@ -376,8 +380,8 @@ def make_car(rng: np.random.Generator, l: float, w: float, h: float) -> Parts:
         taper=(1.0, 0.96, 0.0),
     )
     # bumpers
-    for sx in (-1.0, 1.0):
-        p.add("box", (sx * (hx - 0.06), 0, clearance + 0.14), (0.12, w * 0.97, 0.22), Mat.DARK, DARK_RGB)
+    for sx in (-1.0, 1.0):  # bumpers with a low spoiler lip (close to the ground, as on real cars)
+        p.add("box", (sx * (hx - 0.07), 0, 0.26), (0.14, w * 0.97, 0.38), Mat.DARK, DARK_RGB)
     # cabin: glass, tapered (windscreen slopes), shifted backwards; the roof is paint
     style = rng.integers(3)  # 0 sedan, 1 hatchback, 2 estate
     cab_len = l * (0.50, 0.55, 0.62)[style]
@@ -459,7 +463,7 @@ def make_van(rng: np.random.Generator, l: float, w: float, h: float) -> Parts:
             GLASS_RGB,
         )
     for sx in (-1.0, 1.0):
-        p.add("box", (sx * (hx - 0.06), 0, clearance + 0.12), (0.12, w * 0.98, 0.22), Mat.DARK, DARK_RGB)
+        p.add("box", (sx * (hx - 0.07), 0, 0.28), (0.14, w * 0.98, 0.4), Mat.DARK, DARK_RGB)
     _wheels(p, [hx - 0.95, -hx + 0.95], w / 2, r, 0.22)
     _lights_and_plates(p, l, w, belt - 0.15, hx, -hx)
     return p
@@ -482,7 +486,7 @@ def make_truck(rng: np.random.Generator, l: float, w: float, h: float) -> Parts:
     r = rng.uniform(0.48, 0.53)
     hx = l / 2
     cab_len = rng.uniform(2.0, 2.4)
-    cab_h = min(h, rng.uniform(2.9, 3.2))
+    cab_h = h * rng.uniform(0.93, 0.98)  # cab roof (with its wind deflector) near the box height
     # chassis
     p.add("box", (0, 0, 0.85), (l * 0.98, w * 0.8, 0.35), Mat.DARK, DARK_RGB)
     # cab
@@ -513,7 +517,8 @@ def make_truck(rng: np.random.Generator, l: float, w: float, h: float) -> Parts:
         box_c,
         aux=float(rng.random()),
     )
-    p.add("box", (hx - 0.04, 0, 0.75), (0.1, w * 0.95, 0.35), Mat.DARK, DARK_RGB)
+    p.add("box", (hx - 0.05, 0, 0.5), (0.1, w * 0.95, 0.6), Mat.DARK, DARK_RGB)  # front bumper
+    p.add("box", (-hx + 0.05, 0, 0.55), (0.1, w * 0.9, 0.14), Mat.METAL, (0.4, 0.4, 0.4))  # underrun bar
     _wheels(p, [hx - 1.2, -hx + 2.2, -hx + 1.0], w / 2, r, 0.35)
     _lights_and_plates(p, l, w, 1.0, hx, -hx)
     return p
@@ -524,15 +529,15 @@ def make_tram(rng: np.random.Generator, l: float, w: float, h: float) -> Parts:
     p = Parts()
     body = _pick(rng, np.array([[0.80, 0.80, 0.78], [0.75, 0.55, 0.05], [0.65, 0.06, 0.05]], np.float32))
     stripe = _pick(rng, np.array([[0.65, 0.06, 0.05], [0.10, 0.10, 0.10], [0.75, 0.55, 0.05]], np.float32))
-    roof_h = h - rng.uniform(0.45, 0.6)  # body height; pantograph on top reaches h
+    roof_h = h - rng.uniform(0.15, 0.22)  # body height; the lowered pantograph on top reaches h
     n_sec = rng.integers(3, 5)
     gap = 0.25
     sec_len = (l - gap * (n_sec - 1)) / n_sec
     x0 = -l / 2
     for k in range(n_sec):
         cx = x0 + sec_len / 2
-        end_k = 0.92 if k in (0, n_sec - 1) else 1.0
-        p.add("box", (cx, 0, 0.35 + 0.55 / 2), (sec_len, w, 0.55), Mat.PAINT, stripe)
+        end_k = 0.98 if k in (0, n_sec - 1) else 1.0
+        p.add("box", (cx, 0, 0.1 + 0.8 / 2), (sec_len, w, 0.8), Mat.PAINT, stripe)  # skirt
         p.add("box", (cx, 0, 0.9 + 0.45 / 2), (sec_len, w, 0.45), Mat.PAINT, body)
         p.add("box", (cx, 0, 1.35 + 1.05 / 2), (sec_len * 0.995, w * 0.985, 1.05), Mat.GLASS, GLASS_RGB)
         p.add(
@@ -700,7 +705,11 @@ def make_cyclist(rng: np.random.Generator, l: float, w: float, h: float) -> Part
     wb = max(l - 2 * r, 0.9)  # wheelbase
     fx, rx = wb / 2, -wb / 2
     for x in (fx, rx):
-        p.add("cyl", (x, 0, r), (2 * r, 2 * r, 0.045), Mat.TYRE, TYRE_RGB, R=_AXIS_Y)
+        # tyre ring (see-through wheel), hub and a few spokes
+        p.add("ring", (x, 0, r), (2 * r, 2 * r, 0.6), Mat.TYRE, TYRE_RGB, R=_AXIS_Y)
+        p.add("cyl6", (x, 0, r), (0.08, 0.08, 0.1), Mat.METAL, (0.5, 0.5, 0.5), R=_AXIS_Y)
+        for a in (0.0, np.pi / 3, 2 * np.pi / 3):
+            p.add("box", (x, 0, r), (2 * r * 0.85, 0.01, 0.012), Mat.METAL, (0.55, 0.55, 0.55), R=rot_y(a))
     bb = np.array([0.0, 0, 0.30])  # bottom bracket
     seat = np.array([-0.18, 0, 0.55 * h - 0.05])
     head = np.array([fx - 0.22, 0, 0.85])

@@ -195,16 +195,23 @@ def _obb_overlap(
 
 
 class _Occupancy:
-    """Footprints already taken (oriented rectangles in W)."""
+    """Footprints already taken (oriented rectangles (x, y, yaw, l, w) in W)."""
 
     def __init__(self) -> None:
         self.boxes: list[tuple[float, float, float, float, float]] = []
+        self._xyr = np.zeros((0, 3))  # centre and bounding radius of each box, for a vectorised reject
 
     def free(self, box: tuple[float, float, float, float, float], margin: float = 0.3) -> bool:
-        return not any(_obb_overlap(box, b, margin) for b in self.boxes)
+        if not self.boxes:
+            return True
+        r = 0.5 * np.hypot(box[3], box[4]) + margin
+        d2 = (self._xyr[:, 0] - box[0]) ** 2 + (self._xyr[:, 1] - box[1]) ** 2
+        near = np.nonzero(d2 < (self._xyr[:, 2] + r + margin) ** 2)[0]
+        return not any(_obb_overlap(box, self.boxes[i], margin) for i in near)
 
     def take(self, box: tuple[float, float, float, float, float]) -> None:
         self.boxes.append(box)
+        self._xyr = np.vstack([self._xyr, [box[0], box[1], 0.5 * np.hypot(box[3], box[4])]])
 
 
 def sample_size(rng: np.random.Generator, kitti_type: str) -> tuple[float, float, float]:
@@ -297,7 +304,7 @@ def _sample_lighting(rng: np.random.Generator) -> Lighting:
             (0.85, 0.86, 0.88),
             0.95,
             float(rng.uniform(1.2, 1.5)),
-            float(rng.uniform(0.004, 0.008)),
+            float(rng.uniform(0.0015, 0.003)),
             True,
         )
     warm = rng.uniform(0.0, 0.12)
@@ -308,7 +315,7 @@ def _sample_lighting(rng: np.random.Generator) -> Lighting:
         (float(rng.uniform(0.75, 0.9)), float(rng.uniform(0.82, 0.93)), float(rng.uniform(0.92, 1.0))),
         float(rng.uniform(0.45, 0.65)),
         float(rng.uniform(0.85, 1.15)),
-        float(rng.uniform(0.002, 0.005)),
+        float(rng.uniform(0.0007, 0.002)),
         False,
     )
 
@@ -460,14 +467,19 @@ def _sample_distance(rng: np.random.Generator, kitti_type: str) -> float:
     return float(3.0 + 80.0 * rng.beta(1.35, 1.9))
 
 
-def _place_objects(pl: _Placer, n_candidates: int, n_context: int) -> None:
+_PLACE_ORDER = {"Tram": 0, "Truck": 1, "Van": 2, "Misc": 3, "Car": 4}
+
+
+def _place_objects(pl: _Placer, wanted: list[str], n_context: int) -> None:
+    """Place the candidates (types drawn beforehand; big vehicles first, they are the hardest to fit)
+    in the camera's view, then `n_context` objects anywhere around."""
     rng = pl.rng
     road = pl.road
     types, p = type_probabilities()
-    wanted = [str(t) for t in rng.choice(types, size=n_candidates, p=p)]
+    wanted = sorted(wanted, key=lambda k: _PLACE_ORDER.get(k, 5))
     for kt in wanted:
         lwh = sample_size(rng, kt)
-        for _ in range(25):
+        for _ in range(40 if kt == "Tram" else 25):
             s = _sample_distance(rng, kt)
             slot = _slot(rng, road, kt, s)
             if slot is None:
@@ -645,17 +657,19 @@ def sample_layout(
 ) -> SceneLayout:
     """Sample the layout of one frame: road, scenery, objects (candidates in the camera's view first,
     then context all around), lighting. Pure numpy; no meshes."""
-    kind = str(rng.choice(["urban", "residential", "rural"], p=[0.45, 0.35, 0.20]))
     # a busy or a quiet street: the candidate count is a Gamma-Poisson mixture (KITTI frames hold
-    # from 0 to 20+ objects)
+    # from 0 to 20+ objects); the types are drawn first so that the road can be made to fit them
     lam = rng.gamma(3.0, mean_candidates / 3.0)
     n_cand = int(rng.poisson(lam))
     types, p = type_probabilities()
-    # decide on tram tracks before the road is built: a tram needs them
-    tram_p = p[types.index("Tram")]
-    has_tram = kind == "urban" and rng.random() < min(1.0, 1 - (1 - tram_p) ** max(n_cand, 1)) / 0.45
+    wanted = [str(t) for t in rng.choice(types, size=n_cand, p=p)]
+    has_tram = "Tram" in wanted or rng.random() < 0.04
+    if has_tram:
+        kind = "urban"
+    else:
+        kind = str(rng.choice(["urban", "residential", "rural"], p=[0.42, 0.36, 0.22]))
     road = _sample_road(rng, kind, tram=bool(has_tram))
     pl = _Placer(rng, road)
     _place_scenery(pl)
-    _place_objects(pl, n_cand, int(rng.poisson(mean_context)))
+    _place_objects(pl, wanted, int(rng.poisson(mean_context)))
     return SceneLayout(road, tuple(pl.objects), tuple(pl.statics), _sample_lighting(rng))

@@ -32,8 +32,6 @@ def hash3(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray | int = 0, seed: int = 
         h ^= h >> np.uint32(13)
         h *= _M3
         h ^= h >> np.uint32(16)
-        h *= _M1
-        h ^= h >> np.uint32(15)
     return h.astype(np.float32) * np.float32(1.0 / 4294967296.0)
 
 
@@ -178,6 +176,25 @@ def ground_surface(road: Road, p: np.ndarray, seed: int) -> tuple[np.ndarray, np
     return albedo, refl, gloss
 
 
+def _windows(p: np.ndarray, n: np.ndarray, aux: np.ndarray, full: bool = False):
+    """Which facade points are windows (a grid of floors and bays set by the building's aux seed).
+    With full=True also returns (u along the wall, bay spacing, floor height)."""
+    u = p[:, 0] * -n[:, 1] + p[:, 1] * n[:, 0]  # horizontal coordinate along the wall
+    z = p[:, 2]
+    floor_h = 2.8 + 0.7 * aux
+    spacing = 2.2 + 1.6 * np.mod(aux * 7.3, 1.0)
+    win_w = spacing * (0.35 + 0.3 * np.mod(aux * 3.1, 1.0))
+    fz = np.mod(z, floor_h) / floor_h
+    fu = np.mod(u, spacing)
+    wall = np.abs(n[:, 2]) < 0.5
+    window = wall & (z > 0.9) & (fz > 0.3) & (fz < 0.8) & (fu < win_w)
+    shop = wall & (z < 3.2) & (z > 0.3) & (np.mod(aux * 13.7, 1.0) < 0.35) & (fu < spacing * 0.85)
+    window |= shop
+    if full:
+        return window, u, spacing, floor_h
+    return window
+
+
 def surface(
     mat: np.ndarray,
     colour: np.ndarray,
@@ -186,47 +203,44 @@ def surface(
     n: np.ndarray,
     road: Road,
     seed: int,
-    want_albedo: bool = True,
-) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
-    """Albedo (N,3) (None when not wanted), LiDAR reflectance (N,) and gloss (N,) of N hit points.
+    want: str = "albedo",
+):
+    """Appearance of N hit points: ``want="albedo"`` -> (albedo (N,3), gloss (N,)) for the camera,
+    ``want="reflectance"`` -> LiDAR reflectance (N,) in [0, 1].
 
     mat: (N,) `Mat` ids; colour: (N,3) per-part base colour; aux: (N,) per-part seed; p: (N,3) hit
     positions in W; n: (N,3) unit normals in W."""
     from kitti.synth.meshes import GLOSS
 
-    refl = REFLECTANCE[mat].astype(np.float32).copy()
-    gloss = GLOSS[mat].astype(np.float32).copy()
-    albedo = colour.astype(np.float32).copy() if want_albedo else None
-    fine = cell_noise(p[:, 0], p[:, 1], p[:, 2], 0.05, seed + 11)
-    refl *= 0.85 + 0.3 * fine
-
-    g = mat == Mat.GROUND
-    if g.any():
-        a, r, gl = ground_surface(road, p[g], seed)
-        refl[g] = r
-        gloss[g] = gl
-        if albedo is not None:
-            albedo[g] = a
-    if albedo is None:
+    if want == "reflectance":
+        refl = REFLECTANCE[mat].astype(np.float32)
+        fine = cell_noise(p[:, 0], p[:, 1], p[:, 2], 0.05, seed + 11)
+        refl = refl * (0.85 + 0.3 * fine)
+        g = mat == Mat.GROUND
+        if g.any():
+            refl[g] = ground_surface(road, p[g], seed)[1]
         f = mat == Mat.FOLIAGE
         refl[f] *= 0.7 + 0.6 * cell_noise(p[f, 0], p[f, 1], p[f, 2], 0.2, seed + 12)
-        return None, refl, gloss
-
+        fa = mat == Mat.FACADE
+        if fa.any():  # windows return little
+            refl[fa] = np.where(_windows(p[fa], n[fa], aux[fa]), 0.08, refl[fa])
+        pt = mat == Mat.PAINT
+        if pt.any():  # darker paint reflects less at 905 nm too (roughly)
+            refl[pt] = 0.15 + 0.35 * colour[pt].mean(axis=1)
+        return np.clip(refl, 0, 1)
+    if want != "albedo":
+        raise ValueError(f"surface: want must be 'albedo' or 'reflectance', got {want!r}")
+    gloss = GLOSS[mat].astype(np.float32)
+    albedo = colour.astype(np.float32)
+    g = mat == Mat.GROUND
+    if g.any():
+        albedo[g] = ground_surface(road, p[g], seed)[0]
     # facades: windows on a grid of floors, per building style from aux
     f = mat == Mat.FACADE
     if f.any():
         pf, nf, af = p[f], n[f], aux[f]
-        u = pf[:, 0] * -nf[:, 1] + pf[:, 1] * nf[:, 0]  # horizontal coordinate along the wall
+        window, u, spacing, floor_h = _windows(pf, nf, af, full=True)
         z = pf[:, 2]
-        floor_h = 2.8 + 0.7 * af
-        spacing = 2.2 + 1.6 * np.mod(af * 7.3, 1.0)
-        win_w = spacing * (0.35 + 0.3 * np.mod(af * 3.1, 1.0))
-        fz = np.mod(z, floor_h) / floor_h
-        fu = np.mod(u, spacing)
-        wall = np.abs(nf[:, 2]) < 0.5
-        window = wall & (z > 0.9) & (fz > 0.3) & (fz < 0.8) & (fu < win_w)
-        shop = wall & (z < 3.2) & (z > 0.3) & (np.mod(af * 13.7, 1.0) < 0.35) & (fu < spacing * 0.85)
-        window |= shop
         grime = 0.8 + 0.3 * value_noise2(u, z, 2.0, seed + 13)
         a = albedo[f] * grime[:, None]
         lit = hash3(np.floor(u / spacing), np.floor(z / floor_h), np.floor(af * 1000), seed) < 0.15
@@ -241,9 +255,6 @@ def surface(
         gl = gloss[f]
         gl[window] = 0.85
         gloss[f] = gl
-        r = refl[f]
-        r[window] = 0.08
-        refl[f] = r
     for m_id, scale, amp in (
         (Mat.PAVEMENT, 0.35, 0.35),
         (Mat.CURB, 0.5, 0.2),
@@ -271,17 +282,11 @@ def surface(
         a = albedo[fo]
         a[yellow] *= np.array([1.6, 1.3, 0.8], np.float32)
         albedo[fo] = a
-        refl[fo] *= 0.7 + 0.6 * c1
     cl = (mat == Mat.CLOTH) | (mat == Mat.SKIN)
     if cl.any():
         c = cell_noise(p[cl, 0], p[cl, 1], p[cl, 2], 0.04, seed + 23)
         albedo[cl] *= (0.88 + 0.24 * c)[:, None]
-    pt = mat == Mat.PAINT
-    if pt.any():
-        # darker paint reflects less at 905 nm too (roughly)
-        lum = colour[pt].mean(axis=1)
-        refl[pt] = 0.15 + 0.35 * lum
-    return np.clip(albedo, 0, 1), np.clip(refl, 0, 1), gloss
+    return np.clip(albedo, 0, 1), gloss
 
 
 __all__ = ["cell_noise", "ground_surface", "hash3", "surface", "value_noise2"]

@@ -1,0 +1,246 @@
+"""The synthetic KITTI generator, checked with the same geometric tests as the real KITTI sample."""
+
+from __future__ import annotations
+
+import collections
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import kitti
+from frustal.cli import main
+from kitti.classes import paper_class
+from kitti.synth.labels import points_in_box, wrap_angle
+
+PAPER_MIX = {"Small Vehicle": 0.78, "Human": 0.156, "Truck": 0.027, "Tram": 0.013, "Misc": 0.024}
+HUMANS = ("Pedestrian", "Person_sitting", "Cyclist")
+
+
+def projection_errors(
+    labels: kitti.Labels, calib: kitti.Calibration, size: tuple[int, int], vehicle_rel: float = 0.06
+):
+    """Per label: (max |3D-box projection (clipped) - 2D box| in px, allowed px), for boxes fully in
+    front of the camera. People's KITTI boxes are looser than their bodies (and their 2D boxes tight),
+    so they get ~12 px, more when they are near and big; vehicles a few pixels (or `vehicle_rel` of
+    the box height for big, near ones: a lorry's cab is lower than its box)."""
+    W, H = size
+    out = []
+    for i, c in enumerate(labels.corners_rect()):
+        uv, z = calib.rect_to_image(c)
+        if (z <= 0.1).any():
+            continue
+        b = np.clip(
+            [uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()], 0, [W - 1, H - 1, W - 1, H - 1]
+        )
+        err = float(np.abs(b - labels.box2d[i]).max())
+        h = labels.box2d[i, 3] - labels.box2d[i, 1]
+        allowed = max(12.0, 0.25 * h) if labels.type[i] in HUMANS else max(4.0, vehicle_rel * h)
+        out.append((labels.type[i], err, allowed))
+    return out
+
+
+def points_per_box(frame: kitti.Frame) -> list[int]:
+    pts = frame.calib.velo_to_rect(frame.points)
+    L = frame.labels
+    return [int(points_in_box(pts, L.hwl[i], L.location[i], L.rotation_y[i]).sum()) for i in range(len(L))]
+
+
+# --- the real sample: the properties our data must share ---------------------------------------
+def test_real_sample_2d_boxes_are_3d_box_projections(kitti_sample: Path) -> None:
+    ds = kitti.KittiDataset(kitti_sample)
+    checked = 0
+    for fid in ds.ids():
+        f = ds.frame(fid)
+        for kitti_type, err, allowed in projection_errors(f.labels, f.calib, f.image_size):
+            assert err <= allowed, f"{fid} {kitti_type}: 3D box projects {err:.1f} px off its 2D box"
+            checked += 1
+    assert checked == 7
+
+
+def test_real_sample_3d_boxes_hold_points(kitti_sample: Path) -> None:
+    ds = kitti.KittiDataset(kitti_sample)
+    for fid in ds.ids():
+        counts = points_per_box(ds.frame(fid))
+        assert all(n > 0 for n in counts), (fid, counts)
+
+
+def test_real_frame_0_size(kitti_sample: Path) -> None:
+    ds = kitti.KittiDataset(kitti_sample)
+    assert ds.image_size("000000") == (1224, 370)
+    assert ds.frame("000000").image.shape == (370, 1224, 3)
+
+
+# --- synthetic frames -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("synth") / "ds"
+    assert main(["synth", str(root), "--frames", "3", "--seed", "11", "--workers", "1", "--quiet"]) == 0
+    return root
+
+
+def test_layout_on_disk(synth_root: Path) -> None:
+    ds = kitti.KittiDataset(synth_root)
+    assert ds.all_ids == ["000000", "000001", "000002"]
+    train, val = ds.ids("train"), ds.ids("val")
+    assert sorted(train + val) == ds.all_ids and not set(train) & set(val)
+    assert abs(len(train) - len(val)) <= 1
+    for fid in ds.all_ids:
+        assert ds.image_size(fid) == (1242, 375)
+        calib = ds.calib(fid)
+        np.testing.assert_allclose(calib.P2[0], [721.5377, 0.0, 609.5593, 44.85728])
+
+
+def test_synthetic_2d_boxes_are_3d_box_projections(synth_root: Path) -> None:
+    ds = kitti.KittiDataset(synth_root)
+    n = 0
+    for fid in ds.all_ids:
+        f = ds.frame(fid)
+        for kitti_type, err, allowed in projection_errors(f.labels, f.calib, f.image_size, 0.08):
+            assert err <= allowed, f"{fid} {kitti_type}: 3D box projects {err:.1f} px off its 2D box"
+            n += 1
+    assert n >= 5
+
+
+def test_synthetic_3d_boxes_hold_points(synth_root: Path) -> None:
+    ds = kitti.KittiDataset(synth_root)
+    total = 0
+    for fid in ds.all_ids:
+        counts = points_per_box(ds.frame(fid))
+        assert all(c > 0 for c in counts), (fid, counts)
+        total += len(counts)
+    assert total >= 5
+
+
+def test_synthetic_label_fields_consistent(synth_root: Path) -> None:
+    ds = kitti.KittiDataset(synth_root)
+    for fid in ds.all_ids:
+        L = ds.labels(fid)
+        W, H = ds.image_size(fid)
+        alpha = wrap_angle(L.rotation_y - np.arctan2(L.location[:, 0], L.location[:, 2]))
+        d = np.abs(wrap_angle(alpha - L.alpha))
+        assert (d < 0.02).all(), (fid, d)
+        assert ((L.truncation >= 0) & (L.truncation <= 1)).all()
+        assert set(L.occlusion.tolist()) <= {0, 1, 2}
+        assert (L.box2d[:, 0] >= 0).all() and (L.box2d[:, 2] <= W - 1).all()
+        assert (L.box2d[:, 1] >= 0).all() and (L.box2d[:, 3] <= H - 1).all()
+        assert (L.box2d[:, 2] > L.box2d[:, 0]).all() and (L.box2d[:, 3] > L.box2d[:, 1]).all()
+        # standing on the road (or a kerb): the bottom centre is ~1.65 m below the camera
+        assert (np.abs(L.location[:, 1] - 1.65) < 0.25).all(), L.location[:, 1]
+        assert (L.location[:, 2] > 0).all() and (L.location[:, 2] <= 70.5).all()
+
+
+def test_synthetic_scan_is_hdl64_like(synth_root: Path) -> None:
+    ds = kitti.KittiDataset(synth_root)
+    for fid in ds.all_ids:
+        p = ds.points(fid)
+        assert p.dtype == np.float32 and p.shape[1] == 4
+        assert 90_000 <= len(p) <= 140_000, len(p)
+        assert p[:, 3].min() >= 0 and p[:, 3].max() <= 1
+        r = np.linalg.norm(p[:, :3], axis=1)
+        assert r.max() <= 120.5
+        el = np.degrees(np.arcsin(p[:, 2] / r))
+        assert -25.5 < el.min() < -24.0 and 1.0 < el.max() < 2.6
+        # returns all around, not only in the camera's view
+        az = np.degrees(np.arctan2(p[:, 1], p[:, 0]))
+        assert np.histogram(az, bins=8, range=(-180, 180))[0].min() > 2000
+
+
+def test_synthetic_image_has_content(synth_root: Path) -> None:
+    ds = kitti.KittiDataset(synth_root)
+    img = ds.image("000000").astype(np.float64)
+    assert img.std() > 20
+    # sky above, road below: the top rows are brighter than the bottom rows on average
+    assert img[:40].mean() > img[-40:].mean()
+
+
+def test_round_trips(synth_root: Path) -> None:
+    from kitti.synth import generate_frame
+
+    frame = generate_frame(11, 1)
+    ds = kitti.KittiDataset(synth_root)
+    np.testing.assert_array_equal(ds.points("000001"), frame.points)
+    L = ds.labels("000001")
+    assert list(L.type) == list(frame.labels.type)
+    np.testing.assert_allclose(L.box2d, frame.labels.box2d, atol=0.006)
+    np.testing.assert_allclose(L.location, frame.labels.location, atol=0.006)
+    np.testing.assert_allclose(L.hwl, frame.labels.hwl, atol=0.006)
+    np.testing.assert_allclose(L.rotation_y, frame.labels.rotation_y, atol=0.006)
+    np.testing.assert_allclose(L.dontcare, frame.labels.dontcare, atol=0.006)
+    np.testing.assert_array_equal(ds.image("000001"), frame.image)
+
+
+def test_same_frames_whatever_the_workers(synth_root: Path, tmp_path: Path) -> None:
+    other = tmp_path / "w2"
+    assert main(["synth", str(other), "--frames", "3", "--seed", "11", "--workers", "2", "--quiet"]) == 0
+    for sub, ext in (("calib", "txt"), ("label_2", "txt"), ("velodyne", "bin"), ("image_2", "png")):
+        for i in range(3):
+            a = (synth_root / "training" / sub / f"{i:06d}.{ext}").read_bytes()
+            b = (other / "training" / sub / f"{i:06d}.{ext}").read_bytes()
+            assert a == b, f"{sub}/{i:06d} differs between 1 and 2 workers"
+    for split in ("train", "val"):
+        assert (synth_root / "ImageSets" / f"{split}.txt").read_text() == (
+            other / "ImageSets" / f"{split}.txt"
+        ).read_text()
+
+
+def test_different_seeds_differ() -> None:
+    from kitti.synth import sample_layout
+    from kitti.synth.generate import frame_rng
+
+    a = sample_layout(frame_rng(0, 3))
+    b = sample_layout(frame_rng(1, 3))
+    assert [o.x for o in a.objects] != [o.x for o in b.objects]
+
+
+def test_cli_errors(tmp_path: Path, synth_root: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["synth", str(tmp_path / "x"), "--frames", "0"]) == 1
+    assert "--frames" in capsys.readouterr().err
+    assert main(["synth", str(synth_root), "--frames", "1"]) == 1
+    assert "already holds frames" in capsys.readouterr().err
+
+
+def _mix(types: collections.Counter) -> dict[str, float]:
+    pc: collections.Counter = collections.Counter()
+    for t, n in types.items():
+        pc[paper_class(t)] += n
+    tot = sum(pc.values())
+    return {k: pc[k] / tot for k in PAPER_MIX}
+
+
+def test_scene_sampler_class_mix() -> None:
+    """The sampler alone (no meshes, no ray casting) over many frames: the paper's mix +-30%."""
+    from kitti.synth import sample_layout
+    from kitti.synth.generate import frame_rng
+
+    types: collections.Counter = collections.Counter()
+    n = 600
+    for i in range(n):
+        types.update(o.kitti_type for o in sample_layout(frame_rng(5, i)).candidates)
+    mix = _mix(types)
+    for k, target in PAPER_MIX.items():
+        assert abs(mix[k] / target - 1) <= 0.3, (k, mix[k], target)
+    assert 5.5 <= sum(types.values()) / n <= 9.5
+
+
+def test_objects_have_kitti_like_sizes() -> None:
+    from kitti.synth.scene import MEAN_LWH, sample_size
+
+    rng = np.random.default_rng(0)
+    for t, mean in MEAN_LWH.items():
+        s = np.array([sample_size(rng, t) for _ in range(300)])
+        np.testing.assert_allclose(s.mean(axis=0), mean, rtol=0.08)
+
+
+@pytest.mark.slow
+def test_200_frame_set_class_mix(tmp_path: Path) -> None:
+    root = tmp_path / "s200"
+    assert main(["synth", str(root), "--frames", "200", "--seed", "3", "--workers", "2", "--quiet"]) == 0
+    types: collections.Counter = collections.Counter()
+    ds = kitti.KittiDataset(root)
+    for fid in ds.all_ids:
+        types.update(ds.labels(fid).type)
+    mix = _mix(types)
+    for k, target in PAPER_MIX.items():
+        assert abs(mix[k] / target - 1) <= 0.3, (k, mix[k], target)
+    assert 3.5 <= sum(types.values()) / 200 <= 7.5
