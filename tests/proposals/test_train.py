@@ -129,3 +129,21 @@ def test_net_output_shapes() -> None:
     assert heat.shape == (1, 3, 48, 160) and box.shape == (1, 4, 48, 160)
     n_params = sum(p.numel() for p in net.parameters())
     assert n_params * 4 < 10e6  # the ONNX file stays under 10 MB
+
+
+def test_available_split_and_merged_caches(tmp_path) -> None:
+    from kitti import KittiDataset
+    from proposals.train import build_cache, merge_caches, split_ids
+
+    a = _tiny_boxes().make_box_dataset(tmp_path / "a", 3, seed=1)
+    b = _tiny_boxes().make_box_dataset(tmp_path / "b", 2, seed=2)
+    ds = KittiDataset(a)
+    assert split_ids(ds, "available", settle_s=0) == ds.ids("all")
+    assert split_ids(ds, "available", settle_s=1e9) == []  # files too fresh: still being written
+    cfg = DetConfig(input_size=(128, 64))
+    parts = [build_cache(r, "train", cfg, tmp_path / "cache") for r in (a, b)]
+    m = merge_caches(parts)
+    assert m.images.shape == (5, 64, 128, 3) and len(m.boxes) == 5
+    again = build_cache(a, "train", cfg, tmp_path / "cache")  # from the cache files
+    np.testing.assert_array_equal(again.images, parts[0].images)
+    assert all(np.allclose(x, y) for x, y in zip(again.boxes, parts[0].boxes))
