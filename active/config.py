@@ -24,8 +24,8 @@ PROFILES = ("smoke", "quick", "paper")
 class DataConfig:
     """Which samples form the pool, the validation and the test store.
 
-    perfect_split: fractions (pool, val, test) of the ground-truth objects in the first setting (the
-    paper's 31500 / 3000 / 6000). pool_max, val_max, test_max: caps (random subsets, 0 = all) to scale a
+    perfect_split: relative sizes (pool, val, test) of the random split of the ground-truth objects in
+    the first setting (normalised to sum 1; the paper's 31500 / 3000 / 6000). pool_max, val_max, test_max: caps (random subsets, 0 = all) to scale a
     profile down. max_frames: use at most this many frames of the dataset (0 = all). split_seed: the seed of
     the random split and the caps. pretrained_source: proposal source spec of the second setting.
     train_split / test_split: frame splits (ImageSets) of the second setting (pool from train, test from
@@ -33,7 +33,7 @@ class DataConfig:
     for early stopping in the second setting.
     """
 
-    perfect_split: tuple[float, ...] = (31500 / 40500, 3000 / 40500, 6000 / 40500)
+    perfect_split: tuple[float, ...] = (31500.0, 3000.0, 6000.0)
     pool_max: int = 0
     val_max: int = 0
     test_max: int = 0
@@ -47,8 +47,8 @@ class DataConfig:
     def __post_init__(self) -> None:
         if len(self.perfect_split) != 3 or any(f < 0 for f in self.perfect_split):
             raise ValueError(f"data.perfect_split must be 3 non-negative fractions, got {self.perfect_split}")
-        if sum(self.perfect_split) > 1.0 + 1e-9:
-            raise ValueError(f"data.perfect_split sums to {sum(self.perfect_split)} > 1")
+        if sum(self.perfect_split) <= 0:
+            raise ValueError(f"data.perfect_split must not be all zero, got {self.perfect_split}")
 
 
 @dataclass(frozen=True)

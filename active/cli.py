@@ -1,0 +1,249 @@
+"""``frustal active``: run the grid, or let a person label.
+
+    frustal active RUN --data DATA --setting perfect|pretrained --strategies random,ensemble-entropy \
+        --repeats 3 --profile smoke|quick|paper [--workers W] [--set loop.steps=10] [--warm-start]
+    frustal active query RUN --export DIR [--strategy S --repeat R]
+    frustal active label RUN --import FILE [--strategy S --repeat R] [--export DIR]
+
+The first positional picks the action: ``query`` and ``label`` are sub-actions (the RUN follows), anything
+else is the RUN folder. Re-running the same command resumes from the ledgers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from active.queries import PAPER_STRATEGIES
+
+ACTIONS = ("query", "label")
+
+
+def configure_active(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("target", metavar="RUN|query|label", help="the run folder, or a sub-action")
+    parser.add_argument("run", nargs="?", metavar="RUN", help="the run folder (after query/label)")
+    g = parser.add_argument_group("grid")
+    g.add_argument("--data", help="KITTI-layout dataset root (a new run)")
+    g.add_argument("--setting", choices=["perfect", "pretrained"], help="the paper's experiment 1 or 2")
+    g.add_argument(
+        "--strategies",
+        default=",".join(PAPER_STRATEGIES),
+        help="comma-separated: random, softmax-entropy, mc-entropy, mc-mi, ensemble-entropy, ensemble-mi, "
+        "<softmax|mc|ensemble>-<margin|varratio> (default: the paper's six)",
+    )
+    g.add_argument("--repeats", type=int, default=3, help="repeats with different seeds (default 3)")
+    g.add_argument(
+        "--profile",
+        default=None,
+        help="smoke, quick, paper, or a YAML path (default quick; a resumed run: its own)",
+    )
+    g.add_argument("--workers", type=int, default=None, help="parallel runs (default: the profile's)")
+    g.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a profile value, e.g. --set loop.steps=10 (repeatable)",
+    )
+    g.add_argument("--warm-start", action="store_true", help="fine-tune the previous networks each step")
+    g.add_argument(
+        "--annotator",
+        choices=["simulated", "file"],
+        default="simulated",
+        help="simulated (ground truth) or file (a person: query/label)",
+    )
+    g.add_argument("--stores", metavar="DIR", help="use the pool/, val/, test/ stores in DIR (no building)")
+    g.add_argument("--no-full", action="store_true", help="skip the fully trained reference")
+    g.add_argument("--quiet", action="store_true", help="no progress output")
+    p = parser.add_argument_group("people in the loop (query / label)")
+    p.add_argument("--export", metavar="DIR", help="write the next batch here (query; label: the one after)")
+    p.add_argument("--import", dest="import_file", metavar="FILE", help="the answers file (label)")
+    p.add_argument("--strategy", help="which ledger (default: the run's only strategy)")
+    p.add_argument("--repeat", type=int, default=0, help="which repeat (default 0)")
+
+
+def run_active(args: argparse.Namespace) -> int:
+    if args.target in ACTIONS:
+        if not args.run:
+            raise ValueError(f"frustal active {args.target} RUN: the run folder is missing")
+        return _query(args) if args.target == "query" else _label(args)
+    if args.run:
+        raise ValueError(f"unexpected argument {args.run!r} (sub-actions: {', '.join(ACTIONS)})")
+    return _grid(args)
+
+
+def _grid(args: argparse.Namespace) -> int:
+    from active.config import load_config
+    from active.runner import prepare_run, run_grid
+
+    overrides = list(args.overrides)
+    if args.warm_start:
+        overrides.append("loop.warm_start=true")
+    run_dir = Path(args.target)
+    profile = args.profile
+    rj = run_dir / "run.json"
+    if profile is None:  # resuming: the run's own profile; a new run: quick
+        profile = json.loads(rj.read_text()).get("profile", "quick") if rj.is_file() else "quick"
+    cfg = load_config(profile, overrides)
+    workers = args.workers if args.workers is not None else cfg.workers
+    strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
+    if args.repeats < 1:
+        raise ValueError("--repeats must be >= 1")
+    cfg, stores, info = prepare_run(
+        run_dir,
+        args.data,
+        args.setting,
+        profile,
+        strategies,
+        args.repeats,
+        cfg,
+        annotator=args.annotator,
+        workers=max(1, workers),
+        progress=not args.quiet,
+        stores_from=args.stores,
+    )
+    if info["annotator"] == "file":
+        print(f"{run_dir}: prepared for a person; next: frustal active query {run_dir} --export DIR")
+        return 0
+    results = run_grid(
+        run_dir,
+        cfg,
+        info["strategies"],
+        info["repeats"],
+        stores,
+        workers=max(1, workers),
+        full_reference=cfg.loop.full_reference and not args.no_full,
+        progress=not args.quiet,
+    )
+    if not args.quiet:
+        print(_summary(run_dir, info))
+        print(f"{len(results)} jobs done in {run_dir}")
+    return 0
+
+
+def _summary(run_dir: Path, info: dict) -> str:
+    from active.ledger import Ledger
+    from active.loop import ledger_path
+
+    lines = [f"{'run':<24} {'steps':>5} {'labels':>7} {'accuracy':>9} {'mse':>9}"]
+    for s in info["strategies"]:
+        for r in range(info["repeats"]):
+            p = ledger_path(run_dir, s, r)
+            if not p.is_file():
+                continue
+            with Ledger(p) as led:
+                rows = led.steps()
+            if rows:
+                last = rows[-1]
+                lines.append(
+                    f"{s + '__r' + str(r):<24} {last['step']:>5} {last['n_labelled']:>7} "
+                    f"{last['accuracy']:>9.4f} {last['mse']:>9.5f}"
+                )
+    full = run_dir / "full" / "metrics.json"
+    if full.is_file():
+        m = json.loads(full.read_text())
+        lines.append(
+            f"{'full reference':<24} {'':>5} {m.get('n_train', ''):>7} {m['accuracy']:>9.4f} {m['mse']:>9.5f}"
+        )
+    return "\n".join(lines)
+
+
+def _open_run(args: argparse.Namespace):
+    from active.loop import ActiveRun
+    from active.runner import load_run
+    from frustum.store import open_store
+
+    info, cfg = load_run(args.run)
+    strategy = args.strategy
+    if strategy is None:
+        if len(info["strategies"]) != 1:
+            raise ValueError(f"{args.run} has strategies {info['strategies']}: name one with --strategy")
+        strategy = info["strategies"][0]
+    if strategy not in info["strategies"]:
+        raise ValueError(f"strategy {strategy!r} is not in {args.run}: {info['strategies']}")
+    if not 0 <= args.repeat < int(info["repeats"]):
+        raise ValueError(f"--repeat {args.repeat}: {args.run} has repeats 0..{int(info['repeats']) - 1}")
+    stores = {k: open_store(v) for k, v in info["stores"].items()}
+    run = ActiveRun(
+        args.run,
+        strategy,
+        args.repeat,
+        cfg,
+        stores["pool"],
+        stores["val"],
+        stores["test"],
+        annotator=info.get("annotator", "simulated"),
+    )
+    return info, run
+
+
+def _export(info: dict, run, out: str) -> None:
+    from active.annotators import export_batch
+
+    step = run.next_step()
+    pend = run.ledger.pending()
+    if pend is not None and pend[0] == step:
+        batch, scores = pend[1], pend[2]
+    else:
+        batch, scores, _ = run.select(step)
+        run.ledger.set_pending(step, batch, scores)
+    if len(batch) == 0:
+        print(f"{run.name}: the pool is fully labelled, nothing to query")
+        return
+    sel = None if scores is None else scores[batch]
+    manifest = export_batch(out, step, batch, sel, run.pool, info.get("data"), run.class_names)
+    print(
+        f"{run.name}: step {step}: {len(batch)} samples to label -> {manifest.parent}/answers.csv "
+        f"(then: frustal active label {run.run_dir} --import FILE)"
+    )
+
+
+def _query(args: argparse.Namespace) -> int:
+    if not args.export:
+        raise ValueError("frustal active query RUN --export DIR: --export is missing")
+    info, run = _open_run(args)
+    try:
+        if run.done() and run.ledger.last_step() is not None:
+            print(f"{run.name}: finished ({run.ledger.last_step()} steps); raise loop.steps to go on")
+            return 0
+        _export(info, run, args.export)
+    finally:
+        run.close()
+    return 0
+
+
+def _label(args: argparse.Namespace) -> int:
+    from active.annotators import read_answers
+
+    if not args.import_file:
+        raise ValueError("frustal active label RUN --import FILE: --import is missing")
+    info, run = _open_run(args)
+    try:
+        pend = run.ledger.pending()
+        if pend is None:
+            raise ValueError(
+                f"{run.name}: no batch waiting for answers; first: frustal active query "
+                f"{args.run} --export DIR"
+            )
+        step, batch, scores = pend
+        # every line is checked before anything is applied; the step then commits in one transaction
+        answers = read_answers(
+            args.import_file, batch, run.pool, run.class_names, run.background, data_root=info.get("data")
+        )
+        full_scores = scores if scores is not None else None
+        if full_scores is None:
+            import numpy as np
+
+            full_scores = np.full(len(run.pool), np.nan, np.float32)
+        row = run.complete(step, answers, full_scores, 0.0, person=True)
+        print(
+            f"{run.name}: step {step} labelled ({len(batch)} answers): {row['n_labelled']} labels, "
+            f"test accuracy {row['accuracy']:.4f}, mse {row['mse']:.5f}"
+        )
+        if args.export:
+            _export(info, run, args.export)
+    finally:
+        run.close()
+    return 0

@@ -1,0 +1,480 @@
+"""The experiment runner: stores, the fully trained reference, the strategies x repeats grid.
+
+Run folder (``docs/contracts.md``)::
+
+    RUN/run.json                      setting, profile, strategies, repeats, stores, resolved config, data
+    RUN/stores/{pool,val,test}/       sample stores (built once, reused; RUN/stores/build.json says how)
+    RUN/full/metrics.json             the fully trained reference network's test metrics (Table I)
+    RUN/ledgers/<strategy>__r<r>.sqlite
+    RUN/checkpoints/<strategy>__r<r>/step_NNN/member_<e>.pt
+    RUN/logs/<job>.log
+
+Stores of the two settings (paper Sec. IV-A, IV-C):
+
+- ``perfect``: ground-truth boxes of every frame as proposals (the five paper classes); the samples are
+  split at random into pool / val / test by ``data.perfect_split`` (the paper's 31500 / 3000 / 6000).
+- ``pretrained``: the image detector's proposals. The ``train_split`` frames give the pool (mining: IoU >
+  0.5 positive, < 0.2 Background, the band between left out); a ``pretrained_val_fraction`` of those frames
+  is held out as the validation store (early stopping); the ``test_split`` frames give the test store where
+  every IoU < 0.5, the 0.2-0.5 band included, is Background. Test and val use the pool's normalisers.
+
+Jobs run in parallel worker processes (``--workers``), each with ``cores // workers`` torch threads;
+ensembles first (the longest). Progress is read from the ledgers themselves, so it needs no messages from
+the workers and shows exactly what a resumed run would find.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+import traceback
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from active.config import ActiveConfig, consistent, to_dict
+from active.loop import ActiveRun, ledger_path
+from active.queries import parse_strategy
+
+STORE_NAMES = ("pool", "val", "test")
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, (Path,)):
+        return str(o)
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(type(o).__name__)
+
+
+def write_json(path: Path, obj: Any) -> None:
+    """Atomic JSON write (temp + rename): a kill never leaves half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=1, default=_json_default, allow_nan=True))
+    os.replace(tmp, path)
+
+
+# --- stores ------------------------------------------------------------------------------------------------
+
+
+def _subset_store(src: Any, idx: np.ndarray, out: Path, extra_meta: dict[str, Any]) -> None:
+    from frustum.store import write_store
+
+    idx = np.sort(np.asarray(idx, dtype=np.int64))
+    meta = {**src.meta, **extra_meta}
+    maps = np.asarray(src.maps[idx]) if len(idx) else np.zeros((0, 2, src.size, src.size), np.float16)
+    write_store(out, maps, src.targets[idx], src.labels[idx], src.table[idx], meta, overwrite=True)
+
+
+def _cap(idx: np.ndarray, cap: int, rng: np.random.Generator) -> np.ndarray:
+    return np.sort(rng.choice(idx, size=cap, replace=False)) if 0 < cap < len(idx) else np.sort(idx)
+
+
+def build_stores(
+    stores_dir: str | Path,
+    data: str | Path,
+    setting: str,
+    cfg: ActiveConfig,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Path]:
+    """Build (or reuse) the pool, val and test stores of ``setting`` under ``stores_dir``.
+
+    Reuse requires the same data, setting and store-relevant config (``RUN/stores/build.json``); a
+    different one is a ValueError (use another folder). Returns {name: path}.
+    """
+    from frustum.cli import extract_store
+    from frustum.store import open_store
+
+    stores_dir = Path(stores_dir)
+    recipe = {
+        "data": str(Path(data).resolve()),
+        "setting": setting,
+        "data_config": dataclasses.asdict(cfg.data),
+        "extract": dataclasses.asdict(dataclasses.replace(cfg.extract, setting=setting)),
+    }
+    recipe = json.loads(json.dumps(recipe, default=_json_default))
+    paths = {n: stores_dir / n for n in STORE_NAMES}
+    build_json = stores_dir / "build.json"
+    if build_json.is_file():
+        have = json.loads(build_json.read_text())
+        if have != recipe:
+            keys = sorted(k for k in recipe if have.get(k) != recipe[k])
+            raise ValueError(f"{stores_dir}: stores were built with another {', '.join(keys)}; use a new RUN")
+        if all((p / "meta.json").is_file() for p in paths.values()):
+            for p in paths.values():
+                open_store(p)  # validates
+            return paths
+    stores_dir.mkdir(parents=True, exist_ok=True)
+    dc = cfg.data
+    ex = dataclasses.replace(cfg.extract, setting=setting)
+    limit = dc.max_frames or None
+    rng = np.random.default_rng(dc.split_seed)
+    if setting == "perfect":
+        allp = stores_dir / "_all"
+        if not (allp / "meta.json").is_file():
+            extract_store(
+                data,
+                allp,
+                ex,
+                "gt",
+                split="all",
+                workers=workers,
+                limit=limit,
+                overwrite=True,
+                progress=progress,
+            )
+        src = open_store(allp)
+        n = len(src)
+        perm = rng.permutation(n)
+        f_pool, f_val, f_test = dc.perfect_split
+        tot = f_pool + f_val + f_test
+        n_val, n_test = round(n * f_val / tot), round(n * f_test / tot)
+        parts = {"val": perm[:n_val], "test": perm[n_val : n_val + n_test], "pool": perm[n_val + n_test :]}
+        caps = {"pool": dc.pool_max, "val": dc.val_max, "test": dc.test_max}
+        for name in STORE_NAMES:
+            idx = _cap(parts[name], caps[name], rng)
+            _subset_store(src, idx, paths[name], {"split": f"perfect:{name}", "al_role": name})
+    elif setting == "pretrained":
+        trainp, testp = stores_dir / "_train", stores_dir / "_test"
+        spec = dc.pretrained_source
+        if not (trainp / "meta.json").is_file():
+            extract_store(
+                data,
+                trainp,
+                dataclasses.replace(ex, role="pool"),
+                spec,
+                split=dc.train_split,
+                workers=workers,
+                limit=limit,
+                overwrite=True,
+                progress=progress,
+            )
+        if not (testp / "meta.json").is_file():
+            extract_store(
+                data,
+                testp,
+                dataclasses.replace(ex, role="test"),
+                spec,
+                split=dc.test_split,
+                workers=workers,
+                limit=limit,
+                normalisers_from=trainp,
+                overwrite=True,
+                progress=progress,
+            )
+        tr, te = open_store(trainp), open_store(testp)
+        frames = np.unique(tr.table["frame_id"])
+        val_frames = (
+            rng.choice(frames, size=max(1, round(len(frames) * dc.pretrained_val_fraction)), replace=False)
+            if len(frames) > 1
+            else frames[:0]
+        )
+        is_val = np.isin(tr.table["frame_id"], val_frames)
+        pool_idx = _cap(np.flatnonzero(~is_val), dc.pool_max, rng)
+        val_idx = _cap(np.flatnonzero(is_val), dc.val_max, rng)
+        test_idx = _cap(np.arange(len(te)), dc.test_max, rng)
+        _subset_store(tr, pool_idx, paths["pool"], {"al_role": "pool"})
+        _subset_store(tr, val_idx, paths["val"], {"al_role": "val"})
+        _subset_store(te, test_idx, paths["test"], {"al_role": "test"})
+    else:
+        raise ValueError(f"unknown setting {setting!r}; known: perfect, pretrained")
+    for p in paths.values():
+        if len(open_store(p)) == 0:
+            raise ValueError(f"{p}: the store is empty; the dataset is too small for this profile")
+    write_json(build_json, recipe)
+    return paths
+
+
+# --- the fully trained reference --------------------------------------------------------------------------
+
+
+def train_full_reference(
+    run_dir: str | Path, cfg: ActiveConfig, stores: dict[str, str], threads: int = 0
+) -> dict:
+    """Train one network on the whole pool (the paper's fully trained network); write RUN/full/."""
+    import torch
+
+    from active.estimators import deterministic_pass
+    from detector.checkpoint import save_checkpoint
+    from detector.metrics import evaluate
+    from detector.train import train_network
+    from frustum.store import open_store
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    out = Path(run_dir) / "full"
+    pool, val, test = (open_store(stores[n]) for n in STORE_NAMES)
+    t0 = time.perf_counter()
+    model, hist = train_network(pool, val, cfg.net, cfg.train, seed=int(cfg.loop.seed) + 424242)
+    probs, boxes = deterministic_pass(model, np.asarray(test.maps))
+    m = evaluate(probs, boxes, test.labels, test.targets, test.background, list(test.class_names))
+    meta = {
+        "class_names": list(pool.class_names),
+        "background": pool.background,
+        "normalisers": dict(pool.normalisers),
+        "role": "full reference",
+    }
+    save_checkpoint(out / "model.pt", model, cfg.net, meta)
+    m.update(
+        n_train=len(pool),
+        train_seconds=time.perf_counter() - t0,
+        best_epoch=hist["best_epoch"],
+        epochs_run=hist["epochs_run"],
+    )
+    write_json(out / "metrics.json", m)
+    return m
+
+
+# --- jobs ---------------------------------------------------------------------------------------
+
+
+def _job_name(job: tuple[str, int]) -> str:
+    return "full" if job[0] == "full" else f"{job[0]}__r{job[1]}"
+
+
+def run_job(
+    run_dir: str,
+    job: tuple[str, int],
+    cfg: ActiveConfig,
+    stores: dict[str, str],
+    threads: int,
+    annotator: str = "simulated",
+) -> dict[str, Any]:
+    """One grid cell in a worker process: the loop of (strategy, repeat), or the full reference."""
+    import torch
+
+    from frustum.store import open_store
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+    log_path = Path(run_dir) / "logs" / f"{_job_name(job)}.log"
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(log_path, "a") as logf:
+
+        def log(msg: str) -> None:
+            logf.write(f"{time.strftime('%H:%M:%S')} {msg}\n")
+            logf.flush()
+
+        try:
+            if job[0] == "full":
+                m = train_full_reference(run_dir, cfg, stores, threads=0)
+                log(f"full reference: accuracy {m['accuracy']:.4f} mse {m['mse']:.5f}")
+                return {"job": "full", "seconds": time.perf_counter() - t0, "accuracy": m["accuracy"]}
+            pool, val, test = (open_store(stores[n]) for n in STORE_NAMES)
+            run = ActiveRun(run_dir, job[0], job[1], cfg, pool, val, test, annotator=annotator, log=log)
+            try:
+                last = run.run()
+            finally:
+                run.close()
+            return {"job": _job_name(job), "seconds": time.perf_counter() - t0, "last_step": last}
+        except BaseException:
+            log(traceback.format_exc())
+            raise
+
+
+def _job_cost(job: tuple[str, int], cfg: ActiveConfig) -> float:
+    if job[0] == "full":
+        return 2.0
+    est = parse_strategy(job[0]).estimator
+    return float(cfg.loop.ensemble_members) if est == "ensemble" else 1.0
+
+
+def _finished_steps(run_dir: Path, job: tuple[str, int]) -> int:
+    import sqlite3
+
+    if job[0] == "full":
+        return int((run_dir / "full" / "metrics.json").is_file())
+    p = ledger_path(run_dir, *job)
+    if not p.is_file():
+        return 0
+    try:
+        con = sqlite3.connect(f"file:{p}?mode=ro", uri=True, timeout=5)
+        try:
+            return int(con.execute("SELECT COUNT(*) FROM steps").fetchone()[0])
+        finally:
+            con.close()
+    except sqlite3.Error:  # being created right now
+        return 0
+
+
+def run_grid(
+    run_dir: str | Path,
+    cfg: ActiveConfig,
+    strategies: Sequence[str],
+    repeats: int,
+    stores: dict[str, Path],
+    workers: int = 1,
+    full_reference: bool = True,
+    annotator: str = "simulated",
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every (strategy, repeat) and the reference in ``workers`` processes; resume what exists."""
+    from tqdm import tqdm
+
+    run_dir = Path(run_dir)
+    jobs: list[tuple[str, int]] = [(s, r) for s in strategies for r in range(repeats)]
+    if full_reference:
+        jobs.append(("full", 0))
+    jobs.sort(key=lambda j: -_job_cost(j, cfg))
+    total = {j: (1 if j[0] == "full" else cfg.loop.steps + 1) for j in jobs}
+    threads = max(1, _cores() // max(1, workers))
+    st = {k: str(v) for k, v in stores.items()}
+    tty = progress and sys.stderr.isatty()
+    bars = {
+        j: tqdm(
+            total=total[j],
+            desc=f"{_job_name(j):<22}",
+            position=i,
+            unit="step",
+            disable=not tty,
+            file=sys.stderr,
+            leave=True,
+        )
+        for i, j in enumerate(jobs)
+    }
+    shown = {j: -1 for j in jobs}
+
+    def poll() -> None:
+        for j in jobs:
+            n = _finished_steps(run_dir, j)
+            if n != shown[j]:
+                bars[j].n = n
+                bars[j].refresh()
+                if progress and not tty and shown[j] != -1:
+                    print(f"[{time.strftime('%H:%M:%S')}] {_job_name(j)}: {n}/{total[j]} steps", flush=True)
+                shown[j] = n
+
+    results: list[dict[str, Any]] = []
+    errors: list[str] = []
+    if workers <= 1:
+        for j in jobs:
+            poll()
+            try:
+                results.append(run_job(str(run_dir), j, cfg, st, threads, annotator))
+            except Exception as e:  # keep going: the other cells are independent
+                errors.append(f"{_job_name(j)}: {type(e).__name__}: {e}")
+        poll()
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            futs: dict[Future, tuple[str, int]] = {
+                ex.submit(run_job, str(run_dir), j, cfg, st, threads, annotator): j for j in jobs
+            }
+            pending = set(futs)
+            while pending:
+                done, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
+                poll()
+                for f in done:
+                    try:
+                        results.append(f.result())
+                    except Exception as e:
+                        errors.append(f"{_job_name(futs[f])}: {type(e).__name__}: {e}")
+    for b in bars.values():
+        b.close()
+    if errors:
+        raise RuntimeError(
+            f"{len(errors)} of {len(jobs)} jobs failed (logs in {run_dir / 'logs'}): " + "; ".join(errors)
+        )
+    return results
+
+
+# --- run.json -----------------------------------------------------------------------------------
+
+
+def prepare_run(
+    run_dir: str | Path,
+    data: str | Path | None,
+    setting: str | None,
+    profile: str,
+    strategies: Sequence[str],
+    repeats: int,
+    cfg: ActiveConfig,
+    annotator: str = "simulated",
+    workers: int = 1,
+    progress: bool = True,
+    stores_from: str | Path | None = None,
+) -> tuple[ActiveConfig, dict[str, Path], dict[str, Any]]:
+    """Create or resume RUN: stores, resolved config, run.json. An existing run must have the same data,
+    setting and config (strategies and repeats may grow)."""
+    from frustal import __version__
+    from frustum.store import open_store
+
+    run_dir = Path(run_dir)
+    rj = run_dir / "run.json"
+    old = json.loads(rj.read_text()) if rj.is_file() else None
+    if old is not None:
+        data = data or old.get("data")
+        stores_from = stores_from or old.get("stores_from")
+        setting = setting or old["setting"]
+        if old["setting"] != setting:
+            raise ValueError(f"{rj}: this run is setting {old['setting']!r}, not {setting!r}")
+    if stores_from is not None and data is None:
+        data = open_store(Path(stores_from) / "pool").meta.get("data")
+    if setting is None or (data is None and stores_from is None):
+        raise ValueError("a new run needs --data DATA (or --stores DIR) and --setting perfect|pretrained")
+    for s in strategies:
+        parse_strategy(s)
+    if stores_from is not None:  # stores built elsewhere (shared between runs, or hand-made)
+        stores = {n: Path(stores_from) / n for n in STORE_NAMES}
+        for p in stores.values():
+            st = open_store(p)
+            if st.meta.get("setting") not in (None, setting):
+                raise ValueError(f"{p}: a store of setting {st.meta.get('setting')!r}, not {setting!r}")
+    else:
+        stores = build_stores(run_dir / "stores", data, setting, cfg, workers=workers, progress=progress)
+    pool = open_store(stores["pool"])
+    cfg = consistent(cfg, num_classes=len(pool.class_names), setting=setting)
+    cfg_dict = json.loads(json.dumps(to_dict(cfg), default=_json_default))
+    if old is not None:
+        if old.get("config") != cfg_dict:
+            diff = sorted(k for k in cfg_dict if old.get("config", {}).get(k) != cfg_dict[k])
+            raise ValueError(
+                f"{rj}: the run was made with another config (sections {diff}); use a new RUN "
+                "or the same --profile/--set"
+            )
+        strategies = list(dict.fromkeys([*old["strategies"], *strategies]))
+        repeats = max(int(old["repeats"]), int(repeats))
+        annotator = old.get("annotator", annotator)
+    info = {
+        "setting": setting,
+        "profile": profile,
+        "strategies": list(strategies),
+        "repeats": int(repeats),
+        "stores": {k: str(v.resolve()) for k, v in stores.items()},
+        "config": cfg_dict,
+        "frustal_version": __version__,
+        "data": None if data is None else str(Path(data).resolve()),
+        "annotator": annotator,
+        "stores_from": None if stores_from is None else str(Path(stores_from).resolve()),
+        "pool_size": len(pool),
+        "class_names": list(pool.class_names),
+    }
+    write_json(rj, info)
+    return cfg, stores, info
+
+
+def load_run(run_dir: str | Path) -> tuple[dict[str, Any], ActiveConfig]:
+    """run.json and its resolved config."""
+    from kitti.config import from_dict
+
+    rj = Path(run_dir) / "run.json"
+    if not rj.is_file():
+        raise FileNotFoundError(f"{rj}: not an active-learning run (no run.json)")
+    info = json.loads(rj.read_text())
+    return info, from_dict(ActiveConfig, info["config"], where=str(rj))

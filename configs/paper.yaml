@@ -1,0 +1,27 @@
+# paper: the numbers of Feng et al. (IV 2019), Sec. III-B and IV-A.
+# 100x100 depth + intensity maps with 5 px context padding; the ConvNet of Fig. 2 (4 conv layers of 32
+# 3x3 kernels, one pooling layer, 3 FC layers of 256 units, 3 dropout layers at 0.5); Adam, weight decay
+# 1e-4; a class-balanced initial set of 200 per class; 200 queries per step, 60 steps; MC-dropout T=20,
+# ensembles of E=5; 3 repeats (the --repeats default). The first setting splits the ground-truth objects
+# 31500 / 3000 / 6000 into pool / validation / test. Meant for a GPU machine or resumed long runs: on a
+# 2-core CPU one ensemble repeat alone takes days.
+data:
+  perfect_split: [31500, 3000, 6000]   # relative sizes (normalised); the paper's counts
+  pool_max: 31500
+  val_max: 3000
+  test_max: 6000
+  train_split: train                   # second setting: pool from train (Chen et al. split) ...
+  test_split: val                      # ... test store from val (6000 samples)
+extract:
+  frustum: {size: 100, context: 5}
+net: {channels: 32, n_conv: 4, pool: max, pool_out: 8, pool_after: 4, fc: 256, n_fc: 3, dropout: 0.5}
+train: {epochs: 30, batch_size: 64, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0, patience: 4,
+        val_max: 3000}
+loop:
+  initial_per_class: 200
+  query_size: 200
+  steps: 60
+  mc_samples: 20
+  ensemble_members: 5
+  ensemble_strategy: sequential        # grid workers already use the cores
+workers: 2
