@@ -25,9 +25,10 @@ class DataConfig:
     """Which samples form the pool, the validation and the test store.
 
     perfect_split: relative sizes (pool, val, test) of the random split of the ground-truth objects in
-    the first setting (normalised to sum 1; the paper's 31500 / 3000 / 6000). pool_max, val_max, test_max: caps (random subsets, 0 = all) to scale a
-    profile down. max_frames: use at most this many frames of the dataset (0 = all). split_seed: the seed of
-    the random split and the caps. pretrained_source: proposal source spec of the second setting.
+    the first setting (normalised to sum 1; the paper's 31500 / 3000 / 6000). pool_max, val_max,
+    test_max: caps (random subsets, 0 = all) to scale a profile down. max_frames: use at most this many
+    frames of the dataset (0 = all). split_seed: the seed of the random split and the caps.
+    pretrained_source: proposal source spec of the second setting.
     train_split / test_split: frame splits (ImageSets) of the second setting (pool from train, test from
     val, as in the paper); pretrained_val_fraction: share of the train-split samples held out (by frame)
     for early stopping in the second setting.
