@@ -72,13 +72,31 @@ class ClassDistribution:
 
 
 def _mean_fraction(ledgers: list[Ledger], n_classes: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(steps (K,), mean fraction (C, K) over repeats restricted to the steps all have, pool counts (C,))."""
-    qs = [ledger_fractions(led, n_classes) for led in ledgers]
+    """(steps (K,), mean fraction (C, K), pool counts (C,)) over the repeats.
+
+    The mean at step k uses the repeats that have finished step k (a run in progress may have one repeat
+    ahead of another); ledgers without a pool table or without a finished step are left out.
+    """
+    qs = []
+    for led in ledgers:
+        try:
+            q = ledger_fractions(led, n_classes)
+        except ValueError:
+            continue
+        if q.steps.size:
+            qs.append(q)
+    if not qs:
+        return np.zeros(0, np.int64), np.zeros((n_classes, 0)), np.zeros(n_classes)
     c = max(q.fraction.shape[0] for q in qs)
-    k = min(q.steps.size for q in qs)
-    stack = np.stack([np.pad(q.fraction[:, :k], ((0, c - q.fraction.shape[0]), (0, 0))) for q in qs])
+    k = max(q.steps.size for q in qs)
+    total = np.zeros((c, k))
+    count = np.zeros(k)
+    for q in qs:
+        f = np.nan_to_num(q.fraction, nan=0.0)
+        total[: f.shape[0], : f.shape[1]] += f
+        count[: f.shape[1]] += 1
     counts = np.mean([np.pad(q.pool_counts, (0, c - q.pool_counts.size)) for q in qs], axis=0)
-    return np.arange(1, k + 1), stack.mean(axis=0), counts
+    return np.arange(1, k + 1), total / count[None, :], counts
 
 
 def class_distribution(

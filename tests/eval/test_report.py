@@ -148,6 +148,9 @@ def test_report_missing_step_in_progress_and_no_full(tmp_path: Path) -> None:
             "INSERT INTO arrays VALUES (1, 'test_probs_unc', ?)", (npy(np.zeros((3, 5), np.float32)),)
         )
     con.close()
+    # a ledger that was just created (schema, no rows) and one that is an empty file
+    create_ledger(root / "ledgers" / "mc-mi__r0.sqlite", "mc-mi", 0).close()
+    (root / "ledgers" / "softmax-entropy__r0.sqlite").touch()
     led = Ledger(root / "ledgers" / "mc-entropy__r0.sqlite")
     assert led.finished_steps() == [0] and led.array(1, "test_probs_unc") is None
     (root / "full" / "metrics.json").unlink()
@@ -285,3 +288,33 @@ def test_reads_ledgers_written_by_the_active_writer(tmp_path: Path) -> None:
     assert led.array(2, "test_probs_unc").shape == (40, 5)
     page = build_report(tmp_path / "RUN")
     assert (page.parent / "fig5_class_distribution.png").is_file()
+
+
+def test_class_distribution_by_hand_with_unequal_repeats(tmp_path: Path) -> None:
+    from eval.classdist import class_distribution
+
+    root = tmp_path / "RUN"
+    labels = [0, 0, 0, 0, 1, 1, 1, 1]  # pool; sample 0 and 4 are the initial set
+    # (strategy, repeat): labelled_step per sample, finished steps
+    spec = {
+        ("random", 0): ([0, 1, 2, None, 0, None, None, None], [0, 1, 2]),
+        ("ensemble-entropy", 0): ([0, None, None, None, 0, 1, 2, None], [0, 1, 2]),
+        # a repeat one step behind; its step-2 label is marked but the step is not finished
+        ("ensemble-entropy", 1): ([0, 1, None, None, 0, 2, None, None], [0, 1]),
+    }
+    for (s, r), (lsteps, finished) in spec.items():
+        con = create_ledger(root / "ledgers" / f"{s}__r{r}.sqlite", s, r)
+        with con:
+            con.executemany("INSERT INTO pool VALUES (?, ?, ?)", list(zip(range(8), labels, lsteps)))
+        for k in finished:
+            write_step(con, k, 2 + k, 0.5, 0.1)
+        con.close()
+    (root / "run.json").write_text(json.dumps({"setting": "perfect", "config": {"class_names": ["A", "B"]}}))
+    cd = class_distribution(load_run(root))
+    assert cd.class_names == ["A", "B"] and cd.steps.tolist() == [1, 2]
+    # unlabelled pool: 3 of A, 3 of B. Baseline: A 1/3, 2/3; B 0, 0.
+    np.testing.assert_allclose(cd.baseline_fraction, [[1 / 3, 2 / 3], [0, 0]])
+    # ensemble: step 1 mean of r0 (A 0, B 1/3) and r1 (A 1/3, B 0); step 2 only r0 (A 0, B 2/3)
+    np.testing.assert_allclose(cd.strategy_fraction, [[1 / 6, 0], [1 / 6, 2 / 3]])
+    np.testing.assert_allclose(cd.relative, [[1 / 6 - 1 / 3, -2 / 3], [1 / 6, 2 / 3]])
+    np.testing.assert_allclose(cd.pool_share, [0.5, 0.5])
