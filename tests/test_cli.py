@@ -1,0 +1,38 @@
+"""The top-level command line."""
+
+from __future__ import annotations
+
+import importlib
+import subprocess
+import sys
+
+import pytest
+
+from frustal.cli import SUBCOMMANDS, main
+
+
+def test_no_command_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([]) == 2
+    out = capsys.readouterr().out
+    for name in SUBCOMMANDS:
+        assert name in out
+
+
+def test_unknown_command_is_an_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        main(["nosuchcommand"])
+    assert e.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", sorted(SUBCOMMANDS))
+def test_every_subcommand_is_wired(name: str) -> None:
+    module_name, fn, _ = SUBCOMMANDS[name]
+    module = importlib.import_module(module_name)
+    assert callable(getattr(module, f"configure_{fn}"))
+    assert callable(getattr(module, f"run_{fn}"))
+
+
+def test_python_dash_m() -> None:
+    r = subprocess.run([sys.executable, "-m", "frustal", "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.startswith("frustal ")
