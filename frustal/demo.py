@@ -1,0 +1,94 @@
+"""``make demo``: the main job end to end on an embedded default, resumable.
+
+1. a small synthetic KITTI-format dataset (``frustal synth``), and a picture of one frame (``frustal viz``);
+2. the recall of the proposal stage for frustal's own image detector (``frustal recall``, Table II);
+3. an active-learning grid of the paper's first setting (``frustal active``, profile ``smoke`` by default);
+4. the report with the paper's tables and figures (``frustal report``), whose path is printed last.
+
+Every stage skips what is already on disk, so a killed demo picks up where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from frustal.cli import main as frustal
+
+STRATEGIES = "random,softmax-entropy,mc-entropy,mc-mi,ensemble-entropy,ensemble-mi"
+
+
+def _step(title: str, argv: list[str]) -> None:
+    print(f"\n=== {title}\n$ frustal {' '.join(argv)}", flush=True)
+    t0 = time.perf_counter()
+    rc = frustal(argv)
+    if rc != 0:
+        raise SystemExit(f"demo: '{argv[0]}' failed with exit code {rc}")
+    print(f"--- {title}: {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m frustal.demo", description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="demo folder (default out/demo)")
+    p.add_argument("--frames", type=int, default=300, help="synthetic frames (default 300)")
+    p.add_argument("--seed", type=int, default=7, help="dataset seed (default 7)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--profile", default="smoke", help="active-learning profile (default smoke)")
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--strategies", default=STRATEGIES)
+    args = p.parse_args(argv)
+
+    out: Path = args.out
+    data, run = out / "data", out / "run"
+    velodyne = data / "training" / "velodyne"
+    if not (velodyne.is_dir() and len(list(velodyne.glob("*.bin"))) >= args.frames):
+        synth = ["synth", str(data), "--frames", str(args.frames), "--seed", str(args.seed)]
+        _step("1/4 synthetic dataset", [*synth, "--workers", str(args.workers), "--overwrite"])
+    if not (out / "frame.png").exists():
+        _step(
+            "1/4 one frame, as the sensors see it",
+            ["viz", str(data), "000000", "--out", str(out / "frame.png")],
+        )
+    recall_json = out / "recall.json"
+    if not recall_json.exists():
+        recall = [
+            "recall",
+            str(data),
+            "--proposals",
+            "pretrained",
+            "--split",
+            "val",
+            "--json",
+            str(recall_json),
+        ]
+        _step("2/4 recall of the proposal stage (Table II)", recall)
+    _step(
+        "3/4 active learning, first setting ('perfect' proposals)",
+        [
+            "active",
+            str(run),
+            "--data",
+            str(data),
+            "--setting",
+            "perfect",
+            "--strategies",
+            args.strategies,
+            "--repeats",
+            str(args.repeats),
+            "--profile",
+            args.profile,
+            "--workers",
+            str(args.workers),
+        ],
+    )
+    (run / "recall.json").write_bytes(recall_json.read_bytes())
+    _step("4/4 report", ["report", str(run), "--out", str(run / "report")])
+    print(f"\nfrustal demo: done. Report: {(run / 'report' / 'report.html').resolve()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
