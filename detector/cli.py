@@ -55,9 +55,9 @@ KITTI_TYPE_OF = {
 
 
 def load_profile(profile: str | None, overrides: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """The ``detector`` section of a profile (``configs/NAME.yaml`` or a path) as {"net": {}, "train": {}},
-    with ``--set net.KEY=V`` / ``--set train.KEY=V`` overrides applied. A profile without a detector
-    section contributes nothing (the dataclass defaults apply)."""
+    """The ``net`` and ``train`` sections of a profile (``configs/NAME.yaml`` or a path) as
+    {"net": {...}, "train": {...}}, with ``--set net.KEY=V`` / ``--set train.KEY=V`` overrides applied.
+    Missing sections contribute nothing (the dataclass defaults apply)."""
     from kitti.config import apply_overrides, load_yaml
 
     data: dict[str, Any] = {"net": {}, "train": {}}
@@ -69,12 +69,14 @@ def load_profile(profile: str | None, overrides: Sequence[str]) -> dict[str, dic
             known = sorted(x.stem for x in CONFIG_DIR.glob("*.yaml")) if CONFIG_DIR.is_dir() else []
             raise FileNotFoundError(f"profile {profile!r}: no file {p} (known profiles: {known or 'none'})")
         y = load_yaml(p)
-        sec = y.get("detector", {}) or {}
+        # The profiles hold top-level `net:` and `train:` sections (a `detector:` section wrapping
+        # them is accepted too).
+        sec = y.get("detector", y) or {}
         if not isinstance(sec, dict):
             raise ValueError(f"{p}: 'detector' must be a mapping")
-        unknown = sorted(set(sec) - {"net", "train"})
-        if unknown:
-            raise ValueError(f"{p}: detector: unknown key(s) {unknown}; known: ['net', 'train']")
+        for key in ("net", "train"):
+            if not isinstance(sec.get(key) or {}, dict):
+                raise ValueError(f"{p}: '{key}' must be a mapping")
         data = {"net": dict(sec.get("net") or {}), "train": dict(sec.get("train") or {})}
     data = apply_overrides(data, list(overrides))
     unknown = sorted(set(data) - {"net", "train"})
