@@ -94,25 +94,11 @@ def plot_learning_curves(
             ax.axhline(full, color="grey", ls="--", lw=1.2, label="Full-trained network")
         ax.set_xlabel("Number of labelled training samples")
         ax.set_ylabel(METRICS.get(metric, metric))
-        ax.set_title(
-            f"({chr(ord('a') + k)}) {'Classification' if 'acc' in metric else 'Localisation'}", fontsize=11
-        )
-        if curves:
-            ax.text(
-                0.99,
-                0.02 if "acc" in metric else 0.98,
-                _repeats_note(list(curves.values())),
-                transform=ax.transAxes,
-                ha="right",
-                va="bottom" if "acc" in metric else "top",
-                fontsize=8,
-                color="grey",
-            )
-        ax.legend(
-            fontsize=8.5,
-            loc="lower right" if "acc" in metric else "upper right",
-            bbox_to_anchor=(1.0, 0.06) if "acc" in metric else (1.0, 0.92),
-        )
+        task = "Classification" if "acc" in metric else "Localisation"
+        note = f"  ({_repeats_note(list(curves.values()))})" if curves else ""
+        ax.set_title(f"({chr(ord('a') + k)}) {task}{note}", fontsize=11)
+        # accuracy rises and MSE falls: the lower / upper right corner is free late in the run
+        ax.legend(fontsize=8.5, loc="lower right" if "acc" in metric else "upper right")
         _style(ax)
     if title:
         fig.suptitle(title, fontsize=12)
@@ -133,6 +119,7 @@ def plot_per_class(curves: dict[str, dict[str, Curve]], class_names: Sequence[st
                 c = per[name]
                 _band(ax, c.n_labelled, c.mean, c.std, colour(s), display_name(s), lw=1.3)
         ax.set_title(name, fontsize=10)
+        ax.set_ylim(-0.02, 1.02)
         ax.set_xlabel("Number of labelled training samples", fontsize=9)
         ax.set_ylabel("Accuracy of the class", fontsize=9)
         _style(ax)
