@@ -62,6 +62,8 @@ class LoopConfig:
     instead of retraining from scratch (the paper's future work). seed: base seed; repeat r uses
     seed + 1000 r. keep_checkpoints: "last" (only the newest step's networks stay on disk) or "all".
     full_reference: train the fully trained reference on the whole pool (RUN/full/metrics.json).
+    min_updates: at least this many optimiser steps per training (epochs are raised for small labelled
+    sets, which otherwise see only a handful of batches; 0 = off). max_epochs: the cap of that raise.
     """
 
     initial_per_class: int = 200
@@ -75,6 +77,8 @@ class LoopConfig:
     seed: int = 0
     keep_checkpoints: str = "last"
     full_reference: bool = True
+    min_updates: int = 0
+    max_epochs: int = 200
 
     def __post_init__(self) -> None:
         if self.initial_per_class < 1 or self.query_size < 1 or self.steps < 0:

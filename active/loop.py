@@ -14,6 +14,7 @@ strategy of a repeat: a paired comparison), training and query randomness on (se
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import shutil
@@ -175,8 +176,18 @@ class ActiveRun:
         maps = np.asarray(self.pool.maps[samples]) if len(samples) else np.asarray(self.pool.maps[:0])
         return SampleSet(maps, labels.astype(np.int64), targets, self.background)
 
+    def train_config_for(self, n: int) -> Any:
+        """The training config for ``n`` labelled samples: epochs raised to reach ``loop.min_updates``."""
+        tc, lc = self.cfg.train, self.cfg.loop
+        if lc.min_updates <= 0 or n == 0:
+            return tc
+        per_epoch = math.ceil(n / tc.batch_size)
+        epochs = min(max(tc.epochs, math.ceil(lc.min_updates / per_epoch)), max(lc.max_epochs, tc.epochs))
+        return dataclasses.replace(tc, epochs=epochs)
+
     def _fit(self, step: int, train: SampleSet, previous: Estimator | None) -> tuple[Estimator, float]:
         est = self.new_estimator()
+        est.train_cfg = self.train_config_for(len(train.labels))
         init = previous.states() if (self.cfg.loop.warm_start and previous is not None) else None
         t0 = time.perf_counter()
         est.fit(train, self.val, seed=derive_seed(self.seed, step, 1), init_states=init)

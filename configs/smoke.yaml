@@ -1,5 +1,8 @@
-# smoke: CI. A 300-frame synthetic set (`frustal synth --frames 300`), the six strategies, finishing in
-# under 2 minutes on 2 cores. Not a measurement: it proves every piece runs end to end.
+# smoke: CI. A 300-frame synthetic set (`frustal synth --frames 300`, ~2300 ground-truth objects), the
+# six strategies x 3 repeats + the full reference, in under 2 minutes on 2 cores. Not a measurement: it
+# proves that every piece (extraction, estimators, queries, ledger, reference) runs end to end. Tiny
+# maps (S=24) and a narrow net (8 kernels, pooling right after the first conv) keep a training below a
+# second; the wall time is mostly process start-up and the extraction of the 300 frames.
 data:
   perfect_split: [31500, 3000, 6000]
   pool_max: 1200
@@ -8,7 +11,7 @@ data:
 extract:
   frustum: {size: 24, context: 2}
 net: {channels: 8, n_conv: 4, pool: max, pool_out: 4, pool_after: 1, fc: 32, n_fc: 3, dropout: 0.5}
-train: {epochs: 4, batch_size: 64, lr: 0.002, weight_decay: 0.0001, box_weight: 10.0, patience: 0}
+train: {epochs: 4, batch_size: 32, lr: 0.002, weight_decay: 0.0001, box_weight: 10.0, patience: 0}
 loop:
   initial_per_class: 10
   query_size: 25
@@ -16,4 +19,5 @@ loop:
   mc_samples: 10
   ensemble_members: 3
   ensemble_strategy: sequential
+  min_updates: 40
 workers: 2
