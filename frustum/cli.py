@@ -3,7 +3,7 @@
     frustal extract DATA --proposals gt --split train --out STORE [--setting perfect|pretrained]
         [--role auto|pool|test] [--workers W] [--size S] [--context P] [--min-points N]
         [--normalisers fixed|max | --normalisers-from STORE] [--config YAML] [--set key=value] [--force]
-    frustal extract --preview STORE --out PNG [--per-class 8] [--seed 0]
+    frustal extract --preview STORE --out PNG [--per-class 8] [--pick spread|random] [--seed 0]
 
 Configuration: `frustum.config.ExtractConfig`, from ``--config`` (YAML, keys as in the dataclass,
 ``frustum:`` and ``mining:`` sections), then ``--set`` overrides, then the explicit flags.
@@ -66,7 +66,13 @@ def configure_extract(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("--preview", metavar="STORE", help="draw a grid of the STORE's maps to --out PNG")
     parser.add_argument("--per-class", type=int, default=8, help="preview: samples per class")
-    parser.add_argument("--seed", type=int, default=0, help="preview: sample choice seed")
+    parser.add_argument("--seed", type=int, default=0, help="preview: sample choice seed (--pick random)")
+    parser.add_argument(
+        "--pick",
+        choices=["spread", "random"],
+        default="spread",
+        help="preview: samples spread over point counts (default) or at random",
+    )
 
 
 def build_config(args: argparse.Namespace) -> ExtractConfig:
@@ -269,7 +275,9 @@ def run_extract(args: argparse.Namespace) -> int:
 
         if not args.out:
             raise ValueError("--preview needs --out PNG")
-        path = draw_preview(open_store(args.preview), args.out, per_class=args.per_class, seed=args.seed)
+        path = draw_preview(
+            open_store(args.preview), args.out, per_class=args.per_class, seed=args.seed, pick=args.pick
+        )
         print(f"wrote {path}")
         return 0
     if not args.data or not args.out:

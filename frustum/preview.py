@@ -1,9 +1,9 @@
 """A picture of what the network sees: a grid of depth and intensity maps per class of a store.
 
-Each class gets two rows (depth above, intensity below) of up to `per_class` samples, drawn at random
-(seeded) among its non-empty samples. Empty pixels are black; depth uses a reversed colour
-map scaled per map from its nearest points over a few metres (near = red, farther = blue), intensity a
-grey ramp on [0, 1].
+Each class gets two rows (depth above, intensity below) of up to `per_class` of its non-empty samples,
+spread over the range of point counts (densest first) or drawn at random. Empty pixels are black;
+depth uses a reversed colour map scaled per map from its nearest points over a few metres (near = red,
+farther = blue), intensity a grey ramp on [0, 1].
 """
 
 from __future__ import annotations
@@ -15,21 +15,39 @@ import numpy as np
 from frustum.store import SampleStore
 
 
-def choose_samples(store: SampleStore, per_class: int, seed: int = 0) -> dict[str, np.ndarray]:
-    """{class name: up to per_class sample indices (non-empty ones, random, sorted)}."""
+def choose_samples(
+    store: SampleStore, per_class: int, seed: int = 0, pick: str = "spread"
+) -> dict[str, np.ndarray]:
+    """{class name: up to per_class indices of non-empty samples}.
+
+    pick: "spread" (evenly spaced ranks by point count, densest first: the clearest examples and the
+    sparse tail side by side) or "random" (seeded draw, in store order)."""
+    if pick not in ("spread", "random"):
+        raise ValueError(f"preview pick must be 'spread' or 'random', got {pick!r}")
     rng = np.random.default_rng(seed)
     empty = store.table["empty"]
     out: dict[str, np.ndarray] = {}
     for c, name in enumerate(store.class_names):
         idx = np.flatnonzero((store.labels == c) & ~empty)
         if len(idx) > per_class:
-            idx = np.sort(rng.choice(idx, per_class, replace=False))
+            if pick == "random":
+                idx = np.sort(rng.choice(idx, per_class, replace=False))
+            else:
+                by_points = idx[np.argsort(-store.table["n_points"][idx], kind="stable")]
+                idx = by_points[np.unique(np.linspace(0, len(idx) - 1, per_class).round().astype(int))]
+        elif pick == "spread":
+            idx = idx[np.argsort(-store.table["n_points"][idx], kind="stable")]
         out[name] = idx
     return out
 
 
 def draw_preview(
-    store: SampleStore, out: str | Path, per_class: int = 8, seed: int = 0, depth_range: float = 8.0
+    store: SampleStore,
+    out: str | Path,
+    per_class: int = 8,
+    seed: int = 0,
+    depth_range: float = 8.0,
+    pick: str = "spread",
 ) -> Path:
     """Write the grid PNG to `out`; returns the path. Classes without samples get an empty row.
 
@@ -40,7 +58,7 @@ def draw_preview(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    chosen = choose_samples(store, per_class, seed)
+    chosen = choose_samples(store, per_class, seed, pick)
     names = list(chosen)
     ncols = max(1, max((len(v) for v in chosen.values()), default=1))
     nrows = 2 * len(names)

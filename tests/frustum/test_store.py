@@ -157,3 +157,22 @@ def test_writer_rejects_bad_maps(tmp_path: Path) -> None:
         with pytest.raises(ValueError, match=r"\(k,2,8,8\)"):
             w.append_maps(np.zeros((1, 2, 8, 7)))
     assert not (tmp_path / "w").exists() and not list(tmp_path.glob(".w.tmp-*"))
+
+
+def test_preview_choice_spreads_over_point_counts(tmp_path: Path) -> None:
+    from frustum.preview import choose_samples
+
+    maps, targets, labels, table = _arrays(20)
+    labels[:] = 0
+    labels[15:] = 1
+    table["empty"][0] = True
+    write_store(tmp_path / "s", maps, targets, labels, table, META)
+    st = open_store(tmp_path / "s")
+    got = choose_samples(st, 4)
+    # class A: samples 1..14 (0 is empty); n_points = index: densest first, evenly spaced ranks
+    assert got["A"].tolist() == [14, 10, 5, 1]
+    assert got["B"].tolist() == [19, 18, 16, 15]  # 5 samples, ranks 0 1 3 4: densest and sparsest kept
+    rnd = choose_samples(st, 4, seed=1, pick="random")
+    assert len(rnd["A"]) == 4 and 0 not in rnd["A"] and set(rnd["A"]) <= set(range(1, 15))
+    with pytest.raises(ValueError, match="pick"):
+        choose_samples(st, 4, pick="best")
