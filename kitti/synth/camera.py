@@ -184,6 +184,19 @@ def _tone_lut() -> np.ndarray:
 _LUT = _tone_lut()
 
 
+def _ipow(x: np.ndarray, k: int) -> np.ndarray:
+    """x ** k for a positive integer k by repeated squaring (numpy's pow is slow for big arrays)."""
+    out = None
+    base = x
+    while k:
+        if k & 1:
+            out = base if out is None else out * base
+        k >>= 1
+        if k:
+            base = base * base
+    return out
+
+
 def sky_colour(light: Lighting, d_W: np.ndarray, rng_seed: int, clouds: bool = True) -> np.ndarray:
     """(N,3) linear sky radiance for unit view directions d_W (N,3) in W."""
     el = np.clip(d_W[:, 2], -0.2, 1.0)
@@ -193,7 +206,8 @@ def sky_colour(light: Lighting, d_W: np.ndarray, rng_seed: int, clouds: bool = T
     c = hz[None] * (1 - t[:, None]) + zn[None] * t[:, None]
     sun = np.array(light.sun_dir, np.float32)
     cs = np.clip(d_W @ sun, 0, 1)
-    c += np.array(light.sun_rgb, np.float32)[None] * (0.25 * cs**8 + 1.5 * cs**200)[:, None]
+    c8 = _ipow(cs, 8)
+    c += np.array(light.sun_rgb, np.float32)[None] * (0.25 * c8 + 1.5 * _ipow(c8, 25))[:, None]
     if clouds:
         # clouds on a plane 1 km up, seen through the direction
         k = 1000.0 / np.maximum(el, 0.02)
@@ -415,10 +429,10 @@ def render(
         n = n_W[g]
         cos = np.clip(-np.einsum("ij,ij->i", v, n), 0, 1)
         refl_dir = v + 2 * cos[:, None] * n
-        F = 0.04 + 0.96 * (1 - cos) ** 5
+        F = 0.04 + 0.96 * _ipow(1 - cos, 5)
         env = sky_colour(light, refl_dir, seed + 5, clouds=False)
         env[refl_dir[:, 2] < 0] = 0.08
-        spec = np.clip(refl_dir @ sun, 0, 1) ** 80 * shadow[g] * 4.0
+        spec = _ipow(np.clip(refl_dir @ sun, 0, 1), 80) * shadow[g] * 4.0
         gg = gloss[g]
         col[g] += (gg * (F + 0.1 * gg))[:, None] * env + (gg * spec)[:, None] * sun_rgb
     # aerial haze towards the horizon colour

@@ -5,7 +5,7 @@
   projection.
 - truncation: 1 - (area of the clipped box) / (area of the unclipped projected box).
 - occlusion: from the rendered instance mask: visible pixels / pixels of the object's own silhouette
-  (its triangles rasterised alone): >= 0.75 -> 0 (fully visible), >= 0.4 -> 1 (partly), >= 0.12 -> 2
+  (its triangles rasterised alone): >= 0.9 -> 0 (fully visible), >= 0.45 -> 1 (partly), >= 0.12 -> 2
   (largely occluded).
 - h w l, location (the box's bottom centre, rect frame), rotation_y (about rect y), and
   alpha = rotation_y - atan2(x, z), both wrapped to [-pi, pi).
@@ -34,7 +34,7 @@ class LabelRules:
 
     max_distance: float = 70.0
     min_height: float = 12.0
-    occ_levels: tuple[float, float, float] = (0.75, 0.4, 0.12)
+    occ_levels: tuple[float, float, float] = (0.9, 0.45, 0.12)
     min_points: int = 1
     min_dontcare_px: float = 8.0
 

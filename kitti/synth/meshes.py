@@ -71,7 +71,7 @@ REFLECTANCE = np.array(
 )
 # Glossiness for the camera shader's sky reflection (0 = matte).
 GLOSS = np.array(
-    [0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.3, 0.2, 0.45, 0.9, 0.05, 0.2, 0.3, 0.05, 0.0, 0.1, 0.0, 0.0],
+    [0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 0.3, 0.2, 0.45, 0.55, 0.05, 0.2, 0.3, 0.05, 0.0, 0.1, 0.0, 0.0],
     dtype=np.float32,
 )
 # Materials whose normals are smoothed across triangles in the camera shader (round things).
@@ -380,8 +380,9 @@ def make_car(rng: np.random.Generator, l: float, w: float, h: float) -> Parts:
         taper=(1.0, 0.96, 0.0),
     )
     # bumpers
-    for sx in (-1.0, 1.0):  # bumpers with a low spoiler lip (close to the ground, as on real cars)
-        p.add("box", (sx * (hx - 0.07), 0, 0.26), (0.14, w * 0.97, 0.38), Mat.DARK, DARK_RGB)
+    for sx in (-1.0, 1.0):  # bumpers in body colour with a dark lip close to the ground
+        p.add("box", (sx * (hx - 0.07), 0, 0.33), (0.14, w * 0.97, 0.24), Mat.PAINT, paint * 0.9)
+        p.add("box", (sx * (hx - 0.08), 0, 0.14), (0.12, w * 0.9, 0.14), Mat.DARK, DARK_RGB)
     # cabin: glass, tapered (windscreen slopes), shifted backwards; the roof is paint
     style = rng.integers(3)  # 0 sedan, 1 hatchback, 2 estate
     cab_len = l * (0.50, 0.55, 0.62)[style]
@@ -463,7 +464,8 @@ def make_van(rng: np.random.Generator, l: float, w: float, h: float) -> Parts:
             GLASS_RGB,
         )
     for sx in (-1.0, 1.0):
-        p.add("box", (sx * (hx - 0.07), 0, 0.28), (0.14, w * 0.98, 0.4), Mat.DARK, DARK_RGB)
+        p.add("box", (sx * (hx - 0.07), 0, 0.36), (0.14, w * 0.98, 0.24), Mat.PAINT, paint * 0.9)
+        p.add("box", (sx * (hx - 0.08), 0, 0.16), (0.12, w * 0.92, 0.16), Mat.DARK, DARK_RGB)
     _wheels(p, [hx - 0.95, -hx + 0.95], w / 2, r, 0.22)
     _lights_and_plates(p, l, w, belt - 0.15, hx, -hx)
     return p

@@ -60,12 +60,12 @@ _REL_SD: dict[str, tuple[float, float, float]] = {
 SURVIVAL_CORRECTION: dict[str, float] = {
     "Car": 1.0,
     "Van": 1.0,
-    "Truck": 0.9,
-    "Pedestrian": 1.25,
-    "Person_sitting": 1.25,
-    "Cyclist": 1.15,
-    "Tram": 0.85,
-    "Misc": 1.0,
+    "Truck": 1.05,
+    "Pedestrian": 1.1,
+    "Person_sitting": 1.1,
+    "Cyclist": 1.05,
+    "Tram": 1.15,
+    "Misc": 1.15,
 }
 
 CAMERA_HALF_FOV = np.radians(40.2)  # atan(609.6 / 721.5): half the horizontal field of view of image_2
@@ -313,8 +313,8 @@ def _sample_lighting(rng: np.random.Generator) -> Lighting:
         (float(1.9 + warm), 1.8, float(1.6 - warm)),
         (float(rng.uniform(0.15, 0.3)), float(rng.uniform(0.35, 0.5)), float(rng.uniform(0.8, 0.95))),
         (float(rng.uniform(0.75, 0.9)), float(rng.uniform(0.82, 0.93)), float(rng.uniform(0.92, 1.0))),
-        float(rng.uniform(0.45, 0.65)),
-        float(rng.uniform(0.85, 1.15)),
+        float(rng.uniform(0.3, 0.45)),
+        float(rng.uniform(0.9, 1.2)),
         float(rng.uniform(0.0007, 0.002)),
         False,
     )
@@ -399,7 +399,7 @@ def _slot(rng: np.random.Generator, road: Road, kitti_type: str, s: float) -> tu
     walks = [w for w in (walk_r, walk_l) if w is not None]
     along = 0.0 if rng.random() < 0.5 else np.pi
     if kitti_type in ("Car", "Van", "Misc", "Truck"):
-        parked_p = {"Car": 0.55, "Van": 0.6, "Misc": 0.85, "Truck": 0.3}[kitti_type]
+        parked_p = {"Car": 0.55, "Van": 0.6, "Misc": 0.6, "Truck": 0.3}[kitti_type]
         sides = [k for k, ok in (("r", road.parking_right), ("l", road.parking_left)) if ok]
         if road.cross is not None and kitti_type != "Misc" and rng.random() < 0.12:
             # on the side street, turning or waiting
@@ -495,6 +495,15 @@ def _place_objects(pl: _Placer, wanted: list[str], n_context: int) -> None:
             if pl.try_object(kt, s, t, yaw, True, lwh):
                 if kt == "Person_sitting":  # the chair under them (scenery, not part of the label)
                     pl.add_static("chair", s, t, yaw, (0.45, 0.45, 0.46 * lwh[2] / 1.27), occupy=False)
+                break
+    # far traffic beyond the labelling range (KITTI marks such objects DontCare)
+    for _ in range(rng.poisson(1.6)):
+        kt = "Car" if rng.random() < 0.85 else "Van"
+        lwh = sample_size(rng, kt)
+        for _ in range(5):
+            s = float(rng.uniform(72.0, 130.0))
+            slot = _slot(rng, road, kt, s)
+            if slot is not None and pl.try_object(kt, s, slot[0], slot[1], False, lwh):
                 break
     # context: traffic and people all around the LiDAR (mostly outside the image)
     for kt in [str(t) for t in rng.choice(types, size=n_context, p=p)]:
@@ -653,7 +662,7 @@ def _place_scenery(pl: _Placer) -> None:
 
 
 def sample_layout(
-    rng: np.random.Generator, mean_candidates: float = 7.2, mean_context: float = 8.0
+    rng: np.random.Generator, mean_candidates: float = 6.4, mean_context: float = 8.0
 ) -> SceneLayout:
     """Sample the layout of one frame: road, scenery, objects (candidates in the camera's view first,
     then context all around), lighting. Pure numpy; no meshes."""

@@ -7,6 +7,8 @@ linear RGB in [0, 1]; reflectance is the LiDAR's (905 nm) surface reflectance in
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from kitti.synth.meshes import REFLECTANCE, Mat
@@ -43,21 +45,43 @@ def cell_noise(
     return hash3(np.floor(x * inv), np.floor(y * inv), np.floor(np.asarray(z) * inv), seed)
 
 
+_TEX = 256  # side of the tiling noise textures
+
+
+@lru_cache(maxsize=1)
+def _noise_textures() -> np.ndarray:
+    """(8, 256, 256) float32 smooth-ish random textures in [0, 1), tiling (made once per process)."""
+    rng = np.random.default_rng(20190601)
+    return rng.random((8, _TEX, _TEX), dtype=np.float32)
+
+
 def value_noise2(x: np.ndarray, y: np.ndarray, scale: float, seed: int = 0) -> np.ndarray:
-    """Smooth 2D value noise in [0,1) with features of `scale` metres."""
-    u = x / scale
-    v = y / scale
-    iu = np.floor(u)
-    iv = np.floor(v)
-    fu = u - iu
-    fv = v - iv
-    fu = fu * fu * (3 - 2 * fu)
-    fv = fv * fv * (3 - 2 * fv)
-    a = hash3(iu, iv, 0, seed)
-    b = hash3(iu + 1, iv, 0, seed)
-    c = hash3(iu, iv + 1, 0, seed)
-    d = hash3(iu + 1, iv + 1, 0, seed)
-    return (a + (b - a) * fu) + ((c + (d - c) * fu) - (a + (b - a) * fu)) * fv
+    """Smooth 2D value noise in [0,1) with features of `scale` metres: one of the cached random
+    textures (chosen and shifted by the seed) sampled bilinearly with wrap-around (OpenCV remap)."""
+    import cv2
+
+    tex = _noise_textures()[seed % 8]
+    off = float((seed * 0.61803398875) % 1.0) * _TEX
+    mx = (np.asarray(x, dtype=np.float32) / np.float32(scale) + np.float32(off)).reshape(-1, 1)
+    my = (np.asarray(y, dtype=np.float32) / np.float32(scale) + np.float32(off * 0.7)).reshape(-1, 1)
+    # remap wants coordinates that fit float32 precision: wrap them into the texture first
+    mx = np.mod(mx, np.float32(_TEX))
+    my = np.mod(my, np.float32(_TEX))
+    out = np.empty((0,), dtype=np.float32)
+    n = mx.shape[0]
+    if n == 0:
+        return out
+    # remap takes at most 32767 rows: sample in a (rows, cols) layout
+    cols = 1024
+    rows = -(-n // cols)
+    pad = rows * cols - n
+    if pad:
+        mx = np.concatenate([mx, np.zeros((pad, 1), np.float32)])
+        my = np.concatenate([my, np.zeros((pad, 1), np.float32)])
+    r = cv2.remap(
+        tex, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP
+    )
+    return r.reshape(-1)[:n]
 
 
 def _road_coords(road: Road, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -69,10 +93,10 @@ def _dashed(s: np.ndarray, dash: float, gap: float) -> np.ndarray:
     return np.mod(s, dash + gap) < dash
 
 
-def ground_surface(road: Road, p: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def ground_surface(road: Road, p: np.ndarray, seed: int, want_albedo: bool = True):
     """The ground plane by position: asphalt with markings, tram rails, pavement or grass beyond.
 
-    Returns albedo (N,3), LiDAR reflectance (N,), gloss (N,)."""
+    Returns albedo (N,3) (None unless want_albedo), LiDAR reflectance (N,), gloss (N,)."""
     s, t = _road_coords(road, p)
     n = len(s)
     rs = np.random.default_rng(seed)
@@ -86,40 +110,47 @@ def ground_surface(road: Road, p: np.ndarray, seed: int) -> tuple[np.ndarray, np
     median = np.zeros(n, dtype=bool)
     if road.median is not None:
         median = (t > road.median[0] + 0.3) & (t < road.median[1] - 0.3) & ~cross
-    albedo = np.empty((n, 3), dtype=np.float32)
+    albedo = np.empty((n, 3), dtype=np.float32) if want_albedo else None
     refl = np.empty(n, dtype=np.float32)
     gloss = np.zeros(n, dtype=np.float32)
     # beyond the road
-    lo = value_noise2(p[:, 0], p[:, 1], 3.0, seed)
-    fine = cell_noise(p[:, 0], p[:, 1], 0.0, 0.07, seed + 1)
-    if road.ground == "pavement":
-        tile = cell_noise(p[:, 0], p[:, 1], 0.0, 0.5, seed + 2)
-        base = np.array([0.26, 0.25, 0.23], np.float32) * (0.85 + 0.3 * tile)[:, None]
-        r_off = 0.30
-    elif road.ground == "grass":
-        base = np.array([0.07, 0.13, 0.035], np.float32) * (0.5 + 0.8 * lo * (0.6 + 0.8 * fine))[:, None]
-        dry = lo > 0.7
-        base[dry] = np.array([0.16, 0.14, 0.08], np.float32) * (0.8 + 0.4 * fine[dry, None])
-        r_off = 0.42
-    else:
-        base = np.array([0.20, 0.16, 0.11], np.float32) * (0.7 + 0.5 * lo * (0.7 + 0.6 * fine))[:, None]
-        r_off = 0.3
-    albedo[:] = base
-    refl[:] = r_off * (0.8 + 0.4 * fine)
+    off = np.nonzero(~on_road & ~median)[0]
+    if len(off):
+        po = p[off]
+        fine = cell_noise(po[:, 0], po[:, 1], 0.0, 0.07, seed + 1)
+        r_off = {"pavement": 0.30, "grass": 0.42}.get(road.ground, 0.3)
+        refl[off] = r_off * (0.8 + 0.4 * fine)
+        if want_albedo:
+            lo = value_noise2(po[:, 0], po[:, 1], 3.0, seed)
+            if road.ground == "pavement":
+                tile = cell_noise(po[:, 0], po[:, 1], 0.0, 0.5, seed + 2)
+                base = np.array([0.26, 0.25, 0.23], np.float32) * (0.85 + 0.3 * tile)[:, None]
+            elif road.ground == "grass":
+                base = (
+                    np.array([0.07, 0.13, 0.035], np.float32) * (0.5 + 0.8 * lo * (0.6 + 0.8 * fine))[:, None]
+                )
+                dry = lo > 0.7
+                base[dry] = np.array([0.16, 0.14, 0.08], np.float32) * (0.8 + 0.4 * fine[dry, None])
+            else:
+                base = (
+                    np.array([0.20, 0.16, 0.11], np.float32) * (0.7 + 0.5 * lo * (0.7 + 0.6 * fine))[:, None]
+                )
+            albedo[off] = base
     # asphalt: fine grain, large-scale patches, darker wheel tracks
     if on_road.any():
         pr = p[on_road]
         sr, tr = s[on_road], t[on_road]
         grain = cell_noise(pr[:, 0], pr[:, 1], 0.0, 0.04, seed + 3)
-        patch = value_noise2(pr[:, 0], pr[:, 1], 6.0, seed + 4)
-        repair = value_noise2(pr[:, 0], pr[:, 1], 2.5, seed + 5) > 0.82
-        tone = asphalt_tone * (0.75 + 0.5 * patch) * (0.85 + 0.3 * grain)
-        tone = np.where(repair, tone * 0.7, tone)
-        lane_rel = np.mod(tr + road.lane_width / 2, road.lane_width) - road.lane_width / 2
-        tracks = np.exp(-((np.abs(lane_rel) - 0.8) ** 2) / 0.08)
-        tone *= 1.0 - 0.12 * tracks
-        a = np.stack([tone, tone * 1.0, tone * 1.04], axis=1)
         rf = 0.18 * (0.8 + 0.4 * grain)
+        if want_albedo:
+            patch = value_noise2(pr[:, 0], pr[:, 1], 6.0, seed + 4)
+            repair = value_noise2(pr[:, 0], pr[:, 1], 2.5, seed + 5) > 0.82
+            tone = asphalt_tone * (0.75 + 0.5 * patch) * (0.85 + 0.3 * grain)
+            tone = np.where(repair, tone * 0.7, tone)
+            lane_rel = np.mod(tr + road.lane_width / 2, road.lane_width) - road.lane_width / 2
+            tracks = np.exp(-((np.abs(lane_rel) - 0.8) ** 2) / 0.08)
+            tone *= 1.0 - 0.12 * tracks
+            a = np.stack([tone, tone * 1.0, tone * 1.04], axis=1)
         # markings
         paint = np.zeros(len(sr), dtype=bool)
         hw = 0.07
@@ -146,16 +177,21 @@ def ground_surface(road: Road, p: np.ndarray, seed: int) -> tuple[np.ndarray, np
             zebra &= (tr > road.t_right + 0.3) & (tr < road.t_left - 0.3)
             stop = (np.abs(sr - (cs - cw / 2 - 5.2)) < 0.25) & (tr > road.t_right + 0.3) & (tr < 1.6)
             paint |= zebra | stop
-        wear = 0.6 + 0.4 * value_noise2(pr[:, 0], pr[:, 1], 0.7, seed + 6)
-        a[paint] = (0.75 * wear[paint])[:, None] * np.array([1.0, 1.0, 0.97], np.float32)
-        rf = np.where(paint, 0.55 + 0.2 * wear, rf)
+        pi = np.nonzero(paint)[0]
+        if len(pi):
+            wear = 0.6 + 0.4 * value_noise2(pr[pi, 0], pr[pi, 1], 0.7, seed + 6)
+            rf[pi] = 0.55 + 0.2 * wear
+            if want_albedo:
+                a[pi] = (0.75 * wear)[:, None] * np.array([1.0, 1.0, 0.97], np.float32)
         # tram rails (in the road or on the median)
         for tc in road.tracks:
-            for off in (-0.7175, 0.7175):
-                rail = np.abs(tr - (tc + off)) < 0.04
-                a[rail] = np.array([0.30, 0.29, 0.28], np.float32)
+            for o in (-0.7175, 0.7175):
+                rail = np.abs(tr - (tc + o)) < 0.04
                 rf = np.where(rail, 0.5, rf)
-        albedo[on_road] = a
+                if want_albedo:
+                    a[rail] = np.array([0.30, 0.29, 0.28], np.float32)
+        if want_albedo:
+            albedo[on_road] = a
         refl[on_road] = rf
     if median.any():
         pm = p[median]
@@ -167,11 +203,12 @@ def ground_surface(road: Road, p: np.ndarray, seed: int) -> tuple[np.ndarray, np
             bed = np.abs(tm - tc) < 1.1
             a[bed] = np.array([0.22, 0.21, 0.2], np.float32) * (0.8 + 0.4 * g[bed, None])
             rf[bed] = 0.3
-            for off in (-0.7175, 0.7175):
-                rail = np.abs(tm - (tc + off)) < 0.04
+            for o in (-0.7175, 0.7175):
+                rail = np.abs(tm - (tc + o)) < 0.04
                 a[rail] = np.array([0.35, 0.34, 0.33], np.float32)
                 rf[rail] = 0.55
-        albedo[median] = a
+        if want_albedo:
+            albedo[median] = a
         refl[median] = rf
     return albedo, refl, gloss
 
@@ -195,6 +232,14 @@ def _windows(p: np.ndarray, n: np.ndarray, aux: np.ndarray, full: bool = False):
     return window
 
 
+def material_groups(mat: np.ndarray) -> dict[int, np.ndarray]:
+    """Indices of the hits of each material present: {Mat id: (K,) int64}, from one stable sort."""
+    order = np.argsort(mat, kind="stable")
+    counts = np.bincount(mat, minlength=len(Mat))
+    ends = np.cumsum(counts)
+    return {m: order[ends[m] - counts[m] : ends[m]] for m in range(len(counts)) if counts[m]}
+
+
 def surface(
     mat: np.ndarray,
     colour: np.ndarray,
@@ -216,28 +261,31 @@ def surface(
         refl = REFLECTANCE[mat].astype(np.float32)
         fine = cell_noise(p[:, 0], p[:, 1], p[:, 2], 0.05, seed + 11)
         refl = refl * (0.85 + 0.3 * fine)
-        g = mat == Mat.GROUND
-        if g.any():
-            refl[g] = ground_surface(road, p[g], seed)[1]
-        f = mat == Mat.FOLIAGE
-        refl[f] *= 0.7 + 0.6 * cell_noise(p[f, 0], p[f, 1], p[f, 2], 0.2, seed + 12)
-        fa = mat == Mat.FACADE
-        if fa.any():  # windows return little
+        groups = material_groups(mat)
+        g = groups.get(Mat.GROUND)
+        if g is not None:
+            refl[g] = ground_surface(road, p[g], seed, want_albedo=False)[1]
+        f = groups.get(Mat.FOLIAGE)
+        if f is not None:
+            refl[f] *= 0.7 + 0.6 * cell_noise(p[f, 0], p[f, 1], p[f, 2], 0.2, seed + 12)
+        fa = groups.get(Mat.FACADE)
+        if fa is not None:  # windows return little
             refl[fa] = np.where(_windows(p[fa], n[fa], aux[fa]), 0.08, refl[fa])
-        pt = mat == Mat.PAINT
-        if pt.any():  # darker paint reflects less at 905 nm too (roughly)
+        pt = groups.get(Mat.PAINT)
+        if pt is not None:  # darker paint reflects less at 905 nm too (roughly)
             refl[pt] = 0.15 + 0.35 * colour[pt].mean(axis=1)
         return np.clip(refl, 0, 1)
     if want != "albedo":
         raise ValueError(f"surface: want must be 'albedo' or 'reflectance', got {want!r}")
     gloss = GLOSS[mat].astype(np.float32)
     albedo = colour.astype(np.float32)
-    g = mat == Mat.GROUND
-    if g.any():
+    groups = material_groups(mat)
+    g = groups.get(Mat.GROUND)
+    if g is not None:
         albedo[g] = ground_surface(road, p[g], seed)[0]
     # facades: windows on a grid of floors, per building style from aux
-    f = mat == Mat.FACADE
-    if f.any():
+    f = groups.get(Mat.FACADE)
+    if f is not None:
         pf, nf, af = p[f], n[f], aux[f]
         window, u, spacing, floor_h = _windows(pf, nf, af, full=True)
         z = pf[:, 2]
@@ -252,9 +300,7 @@ def surface(
         roof = np.abs(nf[:, 2]) >= 0.5
         a[roof] = np.array([0.2, 0.2, 0.21], np.float32)
         albedo[f] = a
-        gl = gloss[f]
-        gl[window] = 0.85
-        gloss[f] = gl
+        gloss[f[window]] = 0.85
     for m_id, scale, amp in (
         (Mat.PAVEMENT, 0.35, 0.35),
         (Mat.CURB, 0.5, 0.2),
@@ -263,29 +309,29 @@ def surface(
         (Mat.ROOF, 0.3, 0.3),
         (Mat.FAR, 8.0, 0.4),
     ):
-        m = mat == m_id
-        if m.any():
-            c = cell_noise(p[m, 0], p[m, 1], p[m, 2], scale, seed + int(m_id))
-            albedo[m] *= (1 - amp / 2 + amp * c)[:, None]
-            if m_id == Mat.PAVEMENT:  # joints between the paving stones
-                jx = np.mod(p[m, 0], scale) < 0.02
-                jy = np.mod(p[m, 1], scale) < 0.02
-                albedo[m] *= np.where(jx | jy, 0.6, 1.0)[:, None]
-    fo = mat == Mat.FOLIAGE
-    if fo.any():
+        m = groups.get(m_id)
+        if m is None:
+            continue
+        pm = p[m]
+        k = 1 - amp / 2 + amp * cell_noise(pm[:, 0], pm[:, 1], pm[:, 2], scale, seed + int(m_id))
+        if m_id == Mat.PAVEMENT:  # joints between the paving stones
+            joint = (np.mod(pm[:, 0], scale) < 0.02) | (np.mod(pm[:, 1], scale) < 0.02)
+            k = np.where(joint, k * 0.6, k)
+        albedo[m] *= k[:, None]
+    fo = groups.get(Mat.FOLIAGE)
+    if fo is not None:
         pf = p[fo]
         c1 = cell_noise(pf[:, 0], pf[:, 1], pf[:, 2], 0.12, seed + 21)
         c2 = cell_noise(pf[:, 0], pf[:, 1], pf[:, 2], 0.45, seed + 22)
-        k = 0.35 + 0.9 * c1 * (0.5 + 0.7 * c2)
-        albedo[fo] *= k[:, None]
-        yellow = c2 > 0.85
-        a = albedo[fo]
-        a[yellow] *= np.array([1.6, 1.3, 0.8], np.float32)
-        albedo[fo] = a
-    cl = (mat == Mat.CLOTH) | (mat == Mat.SKIN)
-    if cl.any():
-        c = cell_noise(p[cl, 0], p[cl, 1], p[cl, 2], 0.04, seed + 23)
-        albedo[cl] *= (0.88 + 0.24 * c)[:, None]
+        k = (0.35 + 0.9 * c1 * (0.5 + 0.7 * c2))[:, None] * np.where(
+            (c2 > 0.85)[:, None], np.array([1.6, 1.3, 0.8], np.float32), np.float32(1.0)
+        )
+        albedo[fo] *= k
+    for m_id in (Mat.CLOTH, Mat.SKIN):
+        cl = groups.get(m_id)
+        if cl is not None:
+            c = cell_noise(p[cl, 0], p[cl, 1], p[cl, 2], 0.04, seed + 23)
+            albedo[cl] *= (0.88 + 0.24 * c)[:, None]
     return np.clip(albedo, 0, 1), gloss
 
 
