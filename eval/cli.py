@@ -61,10 +61,13 @@ def configure_report(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--focus", default="ensemble-entropy", help="strategy of Fig. 5 / 6a / 7 (default ensemble-entropy)"
     )
+    parser.add_argument("--dpi", type=int, default=120, help="resolution of the PNG figures (default 120)")
     parser.add_argument("--baseline", default="random", help="baseline strategy (default random)")
 
 
 def run_report(args: argparse.Namespace) -> int:
+    if args.dpi < 20:
+        raise ValueError(f"--dpi must be >= 20, got {args.dpi}")
     if args.bins < 1:
         raise ValueError(f"--bins must be >= 1, got {args.bins}")
     opt = ReportOptions(
@@ -78,6 +81,7 @@ def run_report(args: argparse.Namespace) -> int:
         focus=args.focus,
         baseline=args.baseline,
         pretrained_run=args.pretrained_run,
+        dpi=args.dpi,
     )
     page = build_report(args.run, args.out, opt)
     print(page)

@@ -66,9 +66,9 @@ def _band(
         ax.fill_between(x[ok], (mean - std)[ok], (mean + std)[ok], color=c, alpha=0.15, lw=0)
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
+def _save(fig: plt.Figure, path: Path, dpi: int = DPI) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    fig.savefig(path, dpi=dpi, bbox_inches="tight")
     plt.close(fig)
     return path
 
@@ -80,7 +80,11 @@ def _repeats_note(curves: Sequence[Curve]) -> str:
 
 
 def plot_learning_curves(
-    panels: Sequence[tuple[str, dict[str, Curve], float | None]], path: Path, title: str | None = None
+    panels: Sequence[tuple[str, dict[str, Curve], float | None]],
+    path: Path,
+    title: str | None = None,
+    *,
+    dpi: int = DPI,
 ) -> Path:
     """One panel per (metric, {strategy: Curve}, full-trained value or None); x = labelled samples.
 
@@ -103,10 +107,12 @@ def plot_learning_curves(
     if title:
         fig.suptitle(title, fontsize=12)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
-def plot_per_class(curves: dict[str, dict[str, Curve]], class_names: Sequence[str], path: Path) -> Path:
+def plot_per_class(
+    curves: dict[str, dict[str, Curve]], class_names: Sequence[str], path: Path, *, dpi: int = DPI
+) -> Path:
     """Per-class accuracy vs labelled samples, one panel per class, one line per strategy."""
     n = max(len(class_names), 1)
     cols = min(n, 3)
@@ -128,7 +134,7 @@ def plot_per_class(curves: dict[str, dict[str, Curve]], class_names: Sequence[st
     h, lab = axes[0][0].get_legend_handles_labels()
     fig.legend(h, lab, loc="lower center", ncol=min(len(lab), 6), fontsize=8.5, bbox_to_anchor=(0.5, -0.02))
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
 def plot_calibration(
@@ -136,6 +142,8 @@ def plot_calibration(
     series: dict[str, CalibrationSeries],
     path: Path,
     n_repeats_note: str = "",
+    *,
+    dpi: int = DPI,
 ) -> Path:
     """Fig. 4: calibration plots at the chosen steps (one panel each) and the calibration error vs step."""
     steps = list(diagrams)
@@ -179,10 +187,10 @@ def plot_calibration(
     ax.legend(fontsize=7.5)
     _style(ax)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
-def plot_ece(series: dict[str, CalibrationSeries], path: Path) -> Path:
+def plot_ece(series: dict[str, CalibrationSeries], path: Path, *, dpi: int = DPI) -> Path:
     """ECE (top-label, count-weighted) vs query step, beside the paper's calibration error."""
     fig, ax = plt.subplots(figsize=(5.2, 3.6))
     for s, ser in series.items():
@@ -194,7 +202,7 @@ def plot_ece(series: dict[str, CalibrationSeries], path: Path) -> Path:
     ax.legend(fontsize=8)
     _style(ax)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
 def _mean_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -211,6 +219,8 @@ def plot_sparsification(
     example: tuple[str, int, SparsificationCurve, int] | None,
     series: dict[str, SparsificationSeries],
     path: Path,
+    *,
+    dpi: int = DPI,
 ) -> Path:
     """Fig. 6: (a) the error curve and its oracle for one strategy at one step; (b) error sum vs step."""
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -245,10 +255,10 @@ def plot_sparsification(
     b.legend(fontsize=8.5)
     _style(b)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
-def plot_class_distribution(cd: ClassDistribution, path: Path) -> Path:
+def plot_class_distribution(cd: ClassDistribution, path: Path, *, dpi: int = DPI) -> Path:
     """Fig. 5: cumulative queried per class, strategy minus baseline, in % of the class's pool."""
     fig, ax = plt.subplots(figsize=(7.2, 4.4))
     cmap = plt.get_cmap("tab10")
@@ -265,4 +275,4 @@ def plot_class_distribution(cd: ClassDistribution, path: Path) -> Path:
     ax.legend(fontsize=8.5)
     _style(ax)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)

@@ -51,6 +51,7 @@ class ReportOptions:
     focus: str = "ensemble-entropy"
     baseline: str = "random"
     pretrained_run: Path | None = None
+    dpi: int = plots.DPI
 
 
 @dataclass
@@ -120,7 +121,13 @@ def _full(run: Run, key: str) -> float | None:
 
 
 def _learning_section(
-    run: Run, out: Path, title: str, strategies: list[str] | None, fig_name: str, caption: str
+    run: Run,
+    out: Path,
+    title: str,
+    strategies: list[str] | None,
+    fig_name: str,
+    caption: str,
+    dpi: int = plots.DPI,
 ) -> Section:
     sec = Section(title)
     acc = learning_curves(run, "accuracy")
@@ -139,7 +146,7 @@ def _learning_section(
     panels = [("accuracy", acc, _full(run, "accuracy"))]
     if any(np.isfinite(c.mean).any() for c in mse.values()):
         panels.append(("mse", mse, _full(run, "mse")))
-    sec.images.append(plots.plot_learning_curves(panels, out / fig_name))
+    sec.images.append(plots.plot_learning_curves(panels, out / fig_name, dpi=dpi))
     sec.text.append(caption)
     rows = _curve_rows(acc) + _curve_rows(mse)
     sec.files.append(_write(out / fig_name.replace(".png", ".csv"), tables.to_csv(rows)))
@@ -230,8 +237,10 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         diagrams[st] = {s: r for s, r in d.items() if r is not None}
     nrep = sorted({len(run.ledgers[s]) for s in series})
     note = f"mean ± std over {'/'.join(map(str, nrep))} repeat{'s' if nrep != [1] else ''}"
-    sec.images.append(plots.plot_calibration(diagrams, series, out / "fig4_calibration.png", note))
-    sec.images.append(plots.plot_ece(series, out / "fig4_ece.png"))
+    sec.images.append(
+        plots.plot_calibration(diagrams, series, out / "fig4_calibration.png", note, dpi=opt.dpi)
+    )
+    sec.images.append(plots.plot_ece(series, out / "fig4_ece.png", dpi=opt.dpi))
     what = (
         "every class probability p(y=c|x) of every test sample, correct iff c is the true class"
         if opt.calibration_mode == "all"
@@ -297,7 +306,9 @@ def _sparsification_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         ex_step = ex_steps[len(ex_steps) // 2]
     mc = sparsification.mean_curve_at(run, ex_s, ex_step)
     example = (ex_s, ex_step, mc[0], mc[1]) if mc is not None else None
-    sec.images.append(plots.plot_sparsification(example, series, out / "fig6_sparsification.png"))
+    sec.images.append(
+        plots.plot_sparsification(example, series, out / "fig6_sparsification.png", dpi=opt.dpi)
+    )
     sec.text.append(
         "Uncertainty = predictive entropy of the estimator's mean prediction; error = its cross-entropy loss "
         "(nats). The most uncertain fraction is removed and the mean error of the rest plotted; the oracle "
@@ -347,7 +358,7 @@ def _class_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     if cd.steps.size == 0:
         sec.text.append("Skipped: no query step finished yet.")
         return sec
-    sec.images.append(plots.plot_class_distribution(cd, out / "fig5_class_distribution.png"))
+    sec.images.append(plots.plot_class_distribution(cd, out / "fig5_class_distribution.png", dpi=opt.dpi))
     sec.text.append(
         f"Cumulative samples queried per class by {display_name(opt.focus)} minus "
         f"{display_name(opt.baseline)} "
@@ -379,7 +390,7 @@ def _class_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     return sec
 
 
-def _per_class_section(run: Run, out: Path) -> Section:
+def _per_class_section(run: Run, out: Path, dpi: int = plots.DPI) -> Section:
     sec = Section("Per-class accuracy (not a figure of the paper)")
     per = {s: per_class_curves(run, s) for s in run.strategies}
     per = {s: v for s, v in per.items() if v}
@@ -389,7 +400,7 @@ def _per_class_section(run: Run, out: Path) -> Section:
     if not names:
         sec.text.append("Skipped: no per-class accuracy stored.")
         return sec
-    sec.images.append(plots.plot_per_class(per, names, out / "fig_per_class_accuracy.png"))
+    sec.images.append(plots.plot_per_class(per, names, out / "fig_per_class_accuracy.png", dpi=dpi))
     rows = []
     for s, v in per.items():
         for n, c in v.items():
@@ -584,10 +595,11 @@ def build_report(
                 "samples; the line is the mean over repeats, the band ± one standard deviation; "
                 "dashed: the fully "
                 "trained network.",
+                opt.dpi,
             )
         )
     sections.append(_table_one_section(run, out, opt))
-    sections.append(_per_class_section(run, out))
+    sections.append(_per_class_section(run, out, opt.dpi))
     sections.append(_calibration_section(run, out, opt))
     sections.append(_class_section(run, out, opt))
     sections.append(_sparsification_section(run, out, opt))
@@ -602,6 +614,7 @@ def build_report(
             f"Learning curves of {display_name(opt.focus)} vs {display_name(opt.baseline)} with "
             "proposals from "
             "the pretrained image detector (Background included): (a) classification, (b) localisation.",
+            opt.dpi,
         )
         if second is not run:
             t1 = _table_one_section(second, out / "pretrained", opt)

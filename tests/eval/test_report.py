@@ -12,8 +12,10 @@ import pytest
 from eval_fakerun import create_ledger, make_fake_run, npy, write_step
 
 from eval.ledger_io import Ledger, display_name, load_run
-from eval.report import build_report
+from eval.report import ReportOptions, build_report
 from frustal.cli import main
+
+FAST = ReportOptions(dpi=40)  # small PNGs: the tests check content, not looks
 
 FIGURES = [
     "fig3_learning_curves.png",
@@ -93,7 +95,7 @@ def test_report_default_out_and_single_repeat(tmp_path: Path) -> None:
         n_pool=1500,
         recall=False,
     )
-    page = build_report(root)
+    page = build_report(root, options=FAST)
     assert page == root / "report" / "report.html"
     html = page.read_text()
     assert "MC-dropout + Entropy" in html and "Missing strategies" in html  # Fig. 4/6 note
@@ -115,6 +117,8 @@ def test_report_default_out_and_single_repeat(tmp_path: Path) -> None:
         "5",
         "--calibration-mode",
         "top",
+        "--dpi",
+        "40",
         "--calibration-steps",
         "1",
         "3",
@@ -154,7 +158,7 @@ def test_report_missing_step_in_progress_and_no_full(tmp_path: Path) -> None:
     led = Ledger(root / "ledgers" / "mc-entropy__r0.sqlite")
     assert led.finished_steps() == [0] and led.array(1, "test_probs_unc") is None
     (root / "full" / "metrics.json").unlink()
-    page = build_report(root, tmp_path / "out")
+    page = build_report(root, tmp_path / "out", options=FAST)
     html = page.read_text()
     assert "full/metrics.json" in html and "Skipped" in html
     status = (tmp_path / "out" / "status.csv").read_text()
@@ -175,7 +179,7 @@ def test_report_pretrained_setting_has_fig7(tmp_path: Path) -> None:
         setting="pretrained",
         classes=classes,
     )
-    page = build_report(root)
+    page = build_report(root, options=FAST)
     out = root / "report"
     assert (out / "fig7_pretrained.png").is_file() and not (out / "fig3_learning_curves.png").exists()
     assert "Fig. 7" in page.read_text() and "Background" in (out / "class_distribution.csv").read_text()
@@ -190,7 +194,7 @@ def test_report_pretrained_setting_has_fig7(tmp_path: Path) -> None:
         recall=False,
         with_arrays=False,
     )
-    assert main(["report", str(perf), "--pretrained-run", str(root)]) == 0
+    assert main(["report", str(perf), "--pretrained-run", str(root), "--dpi", "40"]) == 0
     html = (perf / "report" / "report.html").read_text()
     assert (perf / "report" / "fig7_pretrained.png").is_file() and "0.862" in html
     assert "no stored test predictions" in html
@@ -286,7 +290,7 @@ def test_reads_ledgers_written_by_the_active_writer(tmp_path: Path) -> None:
     assert st.columns["accuracy"].tolist() == pytest.approx([0.5, 0.6, 0.7])
     assert np.isnan(st.per_class_accuracy[0]["Human"])
     assert led.array(2, "test_probs_unc").shape == (40, 5)
-    page = build_report(tmp_path / "RUN")
+    page = build_report(tmp_path / "RUN", options=FAST)
     assert (page.parent / "fig5_class_distribution.png").is_file()
 
 
