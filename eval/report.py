@@ -149,6 +149,10 @@ def _learning_section(
     sec.images.append(plots.plot_learning_curves(panels, out / fig_name, dpi=dpi))
     sec.text.append(caption)
     rows = _curve_rows(acc) + _curve_rows(mse)
+    # the MSE of each component of t and the ensemble / MC-mean metrics, for the record (CSV only)
+    for extra in ("mse_w", "mse_l", "mse_h", "mse_d", "ensemble_accuracy", "ensemble_mse"):
+        cur = {s: c for s, c in learning_curves(run, extra).items() if s in acc and np.isfinite(c.mean).any()}
+        rows += _curve_rows(cur)
     sec.files.append(_write(out / fig_name.replace(".png", ".csv"), tables.to_csv(rows)))
     return sec
 
