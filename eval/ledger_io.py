@@ -83,7 +83,8 @@ def _connect_ro(path: Path) -> sqlite3.Connection:
     if not path.is_file():
         raise FileNotFoundError(f"ledger not found: {path}")
     try:
-        con = sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True, timeout=30.0)
+        # as_uri percent-encodes the path (spaces, '?', '#' in folder names)
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=30.0)
         try:
             con.execute("SELECT count(*) FROM sqlite_master").fetchone()
         except sqlite3.OperationalError:

@@ -136,7 +136,7 @@ def test_report_default_out_and_single_repeat(tmp_path: Path) -> None:
 
 def test_report_missing_step_in_progress_and_no_full(tmp_path: Path) -> None:
     root = make_fake_run(
-        tmp_path / "RUN",
+        tmp_path / "my run #1?",  # a folder name that needs URI escaping
         strategies=["random", "ensemble-entropy"],
         repeats=2,
         n_steps=5,
