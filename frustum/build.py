@@ -8,8 +8,10 @@ Classes: the "perfect" setting uses the five paper classes (`kitti.PAPER_CLASSES
 "pretrained" uses ("Small Vehicle", "Human", "Background"), and objects of the other paper classes
 count as Background (paper Sec. IV-C). See `proposals.matching` for the labelling rules.
 
-Labelled objects whose 3D centroid is not in front of the camera (rectified z <= min_depth) cannot be
-seen in the image: they are left out of the matching (counted ``gt_behind_camera``).
+Labelled objects whose 3D box lies entirely behind the camera (every corner at rectified z <= min_depth)
+cannot be seen in the image: they are left out of the matching (counted ``gt_behind_camera``). An
+object that straddles the image plane (a truncated object beside the camera, centroid possibly behind
+it) is kept: its visible part is in front and in its box.
 """
 
 from __future__ import annotations
@@ -53,17 +55,18 @@ class FrameSamples:
 
 
 def object_dims(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
-    """((m,4) w, l, h, d in metres, (m,) bool in front) of the frame's labelled objects.
+    """((m,4) w, l, h, d in metres, (m,) largest rectified z of the 3D box corners) of the frame's
+    labelled objects.
 
     d: Euclidean distance from the velodyne origin to the 3D centroid (Labels.centers_rect taken to the
     velodyne frame with calib.rect_to_velo)."""
     labels = frame.labels
     if labels is None or len(labels) == 0:
-        return np.zeros((0, 4)), np.zeros(0, dtype=bool)
+        return np.zeros((0, 4)), np.zeros(0)
     centres = labels.centers_rect
     d = np.linalg.norm(frame.calib.rect_to_velo(centres), axis=1)
     dims = np.stack([labels.hwl[:, 1], labels.hwl[:, 2], labels.hwl[:, 0], d], axis=1)
-    return dims, centres[:, 2]
+    return dims, labels.corners_rect()[:, :, 2].max(axis=1)
 
 
 def frame_samples(
@@ -78,8 +81,8 @@ def frame_samples(
     labels = frame.labels
     class_names, background = class_setup(cfg.setting)
     counts: Counter = Counter()
-    dims, z = object_dims(frame)
-    front = np.flatnonzero(z > cfg.frustum.min_depth)
+    dims, z_front = object_dims(frame)
+    front = np.flatnonzero(z_front > cfg.frustum.min_depth)
     counts["gt_objects"] += len(labels)
     counts["gt_behind_camera"] += len(labels) - len(front)
 

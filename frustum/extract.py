@@ -22,7 +22,7 @@ Degenerate cases (decided here, tested in tests/frustum):
 - a box with no point: its maps are all 0 and ``empty`` is set (kept unless ``min_points`` drops it);
 - points behind the camera (rectified z <= min_depth, 0.1 m by default) are never used, even when their
   (mirrored) projection falls inside a box, so an object behind the camera gets an empty frustum (and
-  `frustum.build` leaves labelled objects whose centroid is behind the camera out of the matching);
+  `frustum.build` leaves labelled objects entirely behind the camera out of the matching);
 - points projecting outside the image are not used either (`FrustumConfig.clip_to_image`), so the
   context padding of a box at the image border is empty beyond the border.
 

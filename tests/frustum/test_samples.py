@@ -187,6 +187,18 @@ def test_frame_samples_degenerate_cases(toy) -> None:
     fs = frame_samples(toy.frame(pts, labels2), empty_props, "test", ExtractConfig(), "pool")
     assert fs.table["empty"].tolist() == [True] and fs.counts["empty"] == 1
     assert not fs.maps.any() and fs.maps.dtype == np.float16
+    # a truncated van beside the camera: centroid behind the image plane, front corners ahead of it
+    side = toy.labels([[0.0, 0.0, 118.0, 300.0]], ["Van"], [[-2.8, 1.3, 0.08]], hwl=[[2.0, 1.9, 5.4]])
+    side_pts = [toy.velo_at(50.5, 150.5, 2.0)]
+    fs = frame_samples(
+        toy.frame(side_pts, side),
+        Boxes2D([[0.0, 0.0, 118.0, 300.0]], [1.0], [0]),
+        "test",
+        ExtractConfig(),
+        "pool",
+    )
+    assert fs.counts["gt_behind_camera"] == 0 and fs.counts["samples"] == 1
+    assert fs.table["n_points"].tolist() == [1] and fs.raw[0, 1] == pytest.approx(5.4)
     with pytest.raises(ValueError, match="no labels"):
         frame_samples(toy.frame(pts), empty_props, "test", ExtractConfig(), "pool")
 
