@@ -4,8 +4,8 @@ measured in the same run), CPU seconds per frame and its stages, and bytes per f
     python benchmarks/bench_synth.py [--frames 16] [--workers 2] [--out benchmarks/results/synth.json]
 
 Wall-clock frames/s depend on what else runs on the machine; the CPU seconds per frame (measured in
-the 1-worker run, in-process) do not much, and ``cores / cpu_s_per_frame`` is the rate the generator
-would reach with that many free cores.
+the 1-worker run, in-process, and per stage with process_time) do not much, and
+``cores / cpu_s_per_frame`` is the rate the generator would reach with that many free cores.
 """
 
 from __future__ import annotations
@@ -62,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             "t_lidar",
             "t_camera",
             "t_labels",
+            "t_write",
             "cam_cast",
             "cam_texture",
             "cam_shadow",

@@ -142,7 +142,7 @@ def camera_rays(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
 @dataclass(frozen=True)
 class _CameraCache:
     """Per-image-size constants: the ray tensor (zero-copy over `rays`), the camera centre in W,
-    unit view directions in W (H*W,3), the vignetting map and a sensor-noise tile."""
+    unit view directions in W (H*W,3), the vignetting map, a sensor-noise tile and the rays' lengths."""
 
     rays: np.ndarray
     tensor: object
@@ -151,6 +151,7 @@ class _CameraCache:
     dirs_W_unit: np.ndarray
     vignette: np.ndarray
     noise: np.ndarray
+    ray_len: np.ndarray
 
 
 @lru_cache(maxsize=2)
@@ -170,7 +171,10 @@ def _camera_cache(width: int, height: int) -> _CameraCache:
     r2 = ((xx - width / 2) / (width / 2)) ** 2 * 0.6 + ((yy - height / 2) / (height / 2)) ** 2 * 0.25
     vignette = (1.0 - 0.18 * r2).astype(np.float32)
     noise = np.random.default_rng(12345).normal(0, 1.0, (height + 32, width + 32, 3)).astype(np.float32)
-    return _CameraCache(rays, o3d.core.Tensor.from_numpy(rays), origin_W, dirs_W, unit, vignette, noise)
+    ray_len = np.linalg.norm(dirs_W, axis=1).astype(np.float32)
+    return _CameraCache(
+        rays, o3d.core.Tensor.from_numpy(rays), origin_W, dirs_W, unit, vignette, noise, ray_len
+    )
 
 
 def _tone_lut() -> np.ndarray:
@@ -348,14 +352,14 @@ def render(
 
     scene: an `open3d.t.geometry.RaycastingScene` holding the mesh in the velodyne frame.
     road, light: the layout's; seed: texture / noise seed of the frame. timings: filled with the
-    seconds of each step when given.
+    CPU seconds of each step when given.
     """
     import time
 
     import cv2
     import open3d as o3d
 
-    tic = time.perf_counter()
+    tic = time.process_time()
     W_, H_ = size
     cc = _camera_cache(W_, H_)
     fn, vn = _normals(mesh)
@@ -364,7 +368,7 @@ def render(
     idx = np.nonzero(hit)[0]
     tri = tri_all[idx]
     th = t[idx]
-    toc = time.perf_counter()
+    toc = time.process_time()
     fr = frames()
     # hit points and normals in W (the camera is fixed: cached directions, no per-pixel transform)
     p_W = cc.origin_W[None] + th[:, None] * cc.dirs_W[idx]
@@ -381,8 +385,9 @@ def render(
         n_W[smooth] = ns
     facing = np.einsum("ij,ij->i", n_W, view_W)
     n_W[facing > 0] *= -1.0
+    facing = -np.abs(facing)
     albedo, gloss = surface(mat, mesh.colour[tri], mesh.aux[tri], p_W, n_W, road, seed, want="albedo")
-    t_tex = time.perf_counter()
+    t_tex = time.process_time()
 
     sun = np.array(light.sun_dir, np.float32)
     ndl = np.clip(n_W @ sun, 0.0, 1.0)
@@ -415,7 +420,7 @@ def render(
             full = (up / np.maximum(upw, 1e-3)).ravel()
             shadow = np.clip(full[idx], 0.0, 1.0)
             shadow[ndl <= 0] = 0.0
-    t_sh = time.perf_counter()
+    t_sh = time.process_time()
     sun_rgb = np.array(light.sun_rgb, np.float32)
     sky_amb = np.array(light.sky_zenith, np.float32) * 0.5 + np.array(light.sky_horizon, np.float32) * 0.5
     light_rgb = (light.ambient * (0.55 + 0.45 * n_W[:, 2]))[:, None] * sky_amb[None]
@@ -427,16 +432,20 @@ def render(
     if len(g):
         v = view_W[g]
         n = n_W[g]
-        cos = np.clip(-np.einsum("ij,ij->i", v, n), 0, 1)
-        refl_dir = v + 2 * cos[:, None] * n
+        cos = np.clip(-facing[g], 0, 1)  # |n.v| (facing was made negative with the flip)
+        refl_dir = v + (2 * cos)[:, None] * n
         F = 0.04 + 0.96 * _ipow(1 - cos, 5)
-        env = sky_colour(light, refl_dir, seed + 5, clouds=False)
-        env[refl_dir[:, 2] < 0] = 0.08
+        # the reflected sky: horizon -> zenith blend by elevation, dark ground below the horizon
+        rz = refl_dir[:, 2]
+        tz = np.clip(rz * 2.5, 0, 1)[:, None]
+        hz = np.array(light.sky_horizon, np.float32)
+        env = hz + (np.array(light.sky_zenith, np.float32) - hz) * tz
+        env[rz < 0] = 0.08
         spec = _ipow(np.clip(refl_dir @ sun, 0, 1), 80) * shadow[g] * 4.0
         gg = gloss[g]
         col[g] += (gg * (F + 0.1 * gg))[:, None] * env + (gg * spec)[:, None] * sun_rgb
     # aerial haze towards the horizon colour
-    dist = th * np.linalg.norm(cc.dirs_W[idx], axis=1)
+    dist = th * cc.ray_len[idx]
     T_h = np.exp(-light.haze * dist)[:, None]
     col = col * T_h + (np.array(light.sky_horizon, np.float32) * 0.9)[None] * (1 - T_h)
 
@@ -446,7 +455,7 @@ def render(
     if len(miss):
         img[miss] = sky_colour(light, cc.dirs_W_unit[miss], seed + 3)
     img = img.reshape(H_, W_, 3)
-    t_shade = time.perf_counter()
+    t_shade = time.process_time()
     # camera: exposure, vignetting, white balance, tone curve + gamma (LUT), slight blur, noise
     rng = np.random.default_rng(seed + 99)
     tint = np.array([rng.uniform(0.95, 1.05), 1.0, rng.uniform(0.93, 1.05)], np.float32)
@@ -464,7 +473,7 @@ def render(
     depth = np.full(H_ * W_, np.inf, dtype=np.float32)
     depth[idx] = th
     if timings is not None:
-        t_end = time.perf_counter()
+        t_end = time.process_time()
         timings.update(
             cam_cast=toc - tic,
             cam_texture=t_tex - toc,

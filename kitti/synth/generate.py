@@ -63,7 +63,7 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
     """Make frame `index` of the dataset with `seed`."""
     import open3d as o3d
 
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     rng = frame_rng(seed, index)
     layout = sample_layout(rng, cfg.mean_candidates, cfg.mean_context)
     tex_seed = int(rng.integers(2**30))
@@ -79,9 +79,9 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
     scene.add_triangles(
         o3d.core.Tensor(verts_velo.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
     )
-    t1 = time.perf_counter()
+    t1 = time.process_time()
     points, _inst = scan(scene, mesh, fr.T_W_from_velo, layout.road, rng, tex_seed, cfg.lidar)
-    t2 = time.perf_counter()
+    t2 = time.process_time()
     timings: dict = {}
     rendered = render(
         scene,
@@ -93,9 +93,9 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
         shadows=cfg.shadows,
         timings=timings,
     )
-    t3 = time.perf_counter()
+    t3 = time.process_time()
     labels, stats = derive_labels(placed, mesh, fr, rendered.instance, points, cfg.rules)
-    t4 = time.perf_counter()
+    t4 = time.process_time()
     stats.update(
         n_points=len(points),
         n_triangles=mesh.n_triangles,
@@ -129,6 +129,7 @@ def _scene_takes_threads() -> bool:
 
 def write_frame(root: Path, frame_id: str, frame: SynthFrame) -> int:
     """Write a frame into ``root/training``; returns the bytes written."""
+    t0 = time.process_time()
     part = root / "training"
     paths = {
         "calib": part / "calib" / f"{frame_id}.txt",
@@ -142,6 +143,7 @@ def write_frame(root: Path, frame_id: str, frame: SynthFrame) -> int:
     from kitti.velodyne import write_velodyne
 
     write_velodyne(paths["velodyne"], frame.points)
+    frame.stats["t_write"] = time.process_time() - t0
     return sum(p.stat().st_size for p in paths.values())
 
 

@@ -11,8 +11,9 @@
 - Drop-out: returns too weak to detect (the received power falls with range squared and with the
   incidence angle: far grazing asphalt vanishes, retro-reflectors never do), most glass returns, and a
   small random loss.
-- Intensity in [0, 1] (KITTI's 0.01 steps): material reflectance x (0.3 + 0.7 cos(incidence)) x
-  exp(-range / 45 m), with noise.
+- Intensity in [0, 1] (KITTI's 0.01 steps): gain x material reflectance x (0.6 + 0.4 cos(incidence))
+  x exp(-range / 30 m), with noise and a small offset (weak far returns read 0, as in KITTI); tuned
+  so that the mean (~0.25) and the fall-off with range match the real sample frames.
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ class LidarConfig:
     random_dropout: float = 0.04
     detect_power: float = 0.004  # received-power scale of the detection threshold
     power_range: float = 40.0  # metres where the received power has halved (range-squared law)
-    intensity_range: float = 45.0
+    intensity_range: float = 30.0
+    intensity_gain: float = 1.8
 
 
 def elevations(cfg: LidarConfig = LidarConfig()) -> np.ndarray:
@@ -127,8 +129,8 @@ def scan(
     fol = mat == Mat.FOLIAGE
     dr[fol] += rng.exponential(0.12, int(fol.sum())).astype(np.float32)
     r2 = r + dr
-    inten = refl * (0.3 + 0.7 * cos_inc) * np.exp(-r / cfg.intensity_range) * 1.25
-    inten += rng.normal(0.0, 0.015, len(r)).astype(np.float32)
+    inten = refl * (0.6 + 0.4 * cos_inc) * np.exp(-r / cfg.intensity_range) * cfg.intensity_gain
+    inten += rng.normal(-0.03, 0.02, len(r)).astype(np.float32)  # weak returns read as 0, as in KITTI
     inten = np.clip(np.round(inten, 2), 0.0, 0.99)
     pts = np.empty((int(keep.sum()), 4), dtype=np.float32)
     pts[:, :3] = di[keep] * r2[keep, None]

@@ -19,6 +19,7 @@ the road edge, trams on their tracks.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -172,24 +173,22 @@ def road_to_world(road: Road, s: float, t: float) -> tuple[float, float]:
 def _obb_overlap(
     a: tuple[float, float, float, float, float], b: tuple[float, float, float, float, float], margin: float
 ) -> bool:
-    """Do two oriented rectangles (x, y, yaw, l, w) overlap (each grown by margin)? Separating axes."""
+    """Do two oriented rectangles (x, y, yaw, l, w) overlap (each grown by margin)? Separating axes
+    (plain floats: this runs thousands of times a frame)."""
     ax, ay, ayaw, al, aw = a
     bx, by, byaw, bl, bw = b
-    d = np.array([bx - ax, by - ay])
-    if d @ d > ((al + aw + bl + bw) / 2 + 2 * margin) ** 2:
+    dx, dy = bx - ax, by - ay
+    if dx * dx + dy * dy > ((al + aw + bl + bw) / 2 + 2 * margin) ** 2:
         return False
-    axes = []
-    for yaw in (ayaw, byaw):
-        axes.append(np.array([np.cos(yaw), np.sin(yaw)]))
-        axes.append(np.array([-np.sin(yaw), np.cos(yaw)]))
-    ua = [np.array([np.cos(ayaw), np.sin(ayaw)]), np.array([-np.sin(ayaw), np.cos(ayaw)])]
-    ub = [np.array([np.cos(byaw), np.sin(byaw)]), np.array([-np.sin(byaw), np.cos(byaw)])]
-    ha = ((al / 2 + margin), (aw / 2 + margin))
-    hb = ((bl / 2 + margin), (bw / 2 + margin))
-    for n in axes:
-        ra = ha[0] * abs(ua[0] @ n) + ha[1] * abs(ua[1] @ n)
-        rb = hb[0] * abs(ub[0] @ n) + hb[1] * abs(ub[1] @ n)
-        if abs(d @ n) > ra + rb:
+    ca, sa, cb, sb = math.cos(ayaw), math.sin(ayaw), math.cos(byaw), math.sin(byaw)
+    ua = ((ca, sa), (-sa, ca))
+    ub = ((cb, sb), (-sb, cb))
+    ha = (al / 2 + margin, aw / 2 + margin)
+    hb = (bl / 2 + margin, bw / 2 + margin)
+    for nx, ny in (*ua, *ub):
+        ra = ha[0] * abs(ua[0][0] * nx + ua[0][1] * ny) + ha[1] * abs(ua[1][0] * nx + ua[1][1] * ny)
+        rb = hb[0] * abs(ub[0][0] * nx + ub[0][1] * ny) + hb[1] * abs(ub[1][0] * nx + ub[1][1] * ny)
+        if abs(dx * nx + dy * ny) > ra + rb:
             return False
     return True
 
@@ -199,19 +198,24 @@ class _Occupancy:
 
     def __init__(self) -> None:
         self.boxes: list[tuple[float, float, float, float, float]] = []
-        self._xyr = np.zeros((0, 3))  # centre and bounding radius of each box, for a vectorised reject
+        self._xyr = np.zeros((64, 3))  # centre and bounding radius of each box (grown as needed)
 
     def free(self, box: tuple[float, float, float, float, float], margin: float = 0.3) -> bool:
-        if not self.boxes:
+        n = len(self.boxes)
+        if not n:
             return True
-        r = 0.5 * np.hypot(box[3], box[4]) + margin
-        d2 = (self._xyr[:, 0] - box[0]) ** 2 + (self._xyr[:, 1] - box[1]) ** 2
-        near = np.nonzero(d2 < (self._xyr[:, 2] + r + margin) ** 2)[0]
+        xyr = self._xyr[:n]
+        r = 0.5 * math.hypot(box[3], box[4]) + margin
+        d2 = (xyr[:, 0] - box[0]) ** 2 + (xyr[:, 1] - box[1]) ** 2
+        near = np.nonzero(d2 < (xyr[:, 2] + r + margin) ** 2)[0]
         return not any(_obb_overlap(box, self.boxes[i], margin) for i in near)
 
     def take(self, box: tuple[float, float, float, float, float]) -> None:
+        n = len(self.boxes)
+        if n == len(self._xyr):
+            self._xyr = np.concatenate([self._xyr, np.zeros_like(self._xyr)])
+        self._xyr[n] = (box[0], box[1], 0.5 * math.hypot(box[3], box[4]))
         self.boxes.append(box)
-        self._xyr = np.vstack([self._xyr, [box[0], box[1], 0.5 * np.hypot(box[3], box[4])]])
 
 
 def sample_size(rng: np.random.Generator, kitti_type: str) -> tuple[float, float, float]:

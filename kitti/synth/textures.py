@@ -118,7 +118,7 @@ def ground_surface(road: Road, p: np.ndarray, seed: int, want_albedo: bool = Tru
     if len(off):
         po = p[off]
         fine = cell_noise(po[:, 0], po[:, 1], 0.0, 0.07, seed + 1)
-        r_off = {"pavement": 0.30, "grass": 0.42}.get(road.ground, 0.3)
+        r_off = {"pavement": 0.30, "grass": 0.34}.get(road.ground, 0.3)
         refl[off] = r_off * (0.8 + 0.4 * fine)
         if want_albedo:
             lo = value_noise2(po[:, 0], po[:, 1], 3.0, seed)
