@@ -69,6 +69,8 @@ class TrainConfig:
     colour: bool = True
     min_box_px: float = 2.0  # boxes smaller than this (input px) after augmentation are dropped
     crop_width: int | None = 320  # train on random windows this wide (multiple of 32); None: full
+    box_weight: float = 5.0  # GIoU loss weight (TTFNet: 5)
+    checkpoint_minutes: float = 5.0  # snapshot model_last.pt this often
     extra: dict = field(default_factory=dict)
 
 
@@ -454,6 +456,7 @@ def train(
     iters_per_epoch = max(1, n // tc.batch_size)
     history: dict = {"iter": [], "loss": [], "heat": [], "box": [], "seconds": []}
     t_start, it, epoch, done = time.time(), 0, 0, False
+    last_save = t_start
     ema = None
     while not done and epoch < tc.epochs:
         perm = rng.permutation(n)
@@ -477,12 +480,24 @@ def train(
             heat, box = net(x)
             lh_t = focal_loss(heat, heat_t, neg)
             lb_t = giou_loss(box, bt, bw)
-            loss = lh_t + 2.0 * lb_t
+            loss = lh_t + tc.box_weight * lb_t
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
             opt.step()
             it += 1
+            if time.time() - last_save > tc.checkpoint_minutes * 60:
+                # a snapshot to evaluate while training goes on (model.pt is written at the end)
+                torch.save(
+                    {
+                        "state_dict": net.state_dict(),
+                        "config": asdict(cfg),
+                        "stages": stages,
+                        "iteration": it,
+                    },
+                    out / "model_last.pt",
+                )
+                last_save = time.time()
             lv, lh, lb = float(loss.detach()), float(lh_t.detach()), float(lb_t.detach())
             ema = lv if ema is None else 0.98 * ema + 0.02 * lv
             if it % 20 == 0 or it == 1:
@@ -621,6 +636,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         help="train on random windows this wide, multiple of 32 (default 320; 0: full)",
     )
     parser.add_argument("--lr", type=float, default=2e-3)
+    parser.add_argument("--box-weight", type=float, default=5.0, help="GIoU loss weight (default 5)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     parser.add_argument("--score-threshold", type=float, default=0.3, help="written into the card")
@@ -641,6 +657,7 @@ def run_from_args(args: argparse.Namespace) -> int:
         seed=args.seed,
         threads=args.threads,
         crop_width=args.crop_width or None,
+        box_weight=args.box_weight,
     )
     if tc.crop_width is not None and tc.crop_width % 32:
         raise ValueError(f"--crop-width {tc.crop_width}: must be a multiple of 32")
