@@ -263,6 +263,8 @@ def plot_class_distribution(cd: ClassDistribution, path: Path, *, dpi: int = DPI
     fig, ax = plt.subplots(figsize=(7.2, 4.4))
     cmap = plt.get_cmap("tab10")
     for i, name in enumerate(cd.class_names):
+        if i < cd.pool_share.size and cd.pool_share[i] == 0:
+            continue  # none of this class left to query (all in the initial set): nothing to compare
         share = f" ({100 * cd.pool_share[i]:.1f}% of pool)" if i < cd.pool_share.size else ""
         ax.plot(cd.steps, 100 * cd.relative[i], lw=1.8, color=cmap(i % 10), label=f"{name}{share}")
     ax.axhline(0, color="black", lw=1)

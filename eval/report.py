@@ -363,6 +363,9 @@ def _class_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         sec.text.append("Skipped: no query step finished yet.")
         return sec
     sec.images.append(plots.plot_class_distribution(cd, out / "fig5_class_distribution.png", dpi=opt.dpi))
+    empty = [n for i, n in enumerate(cd.class_names) if i < cd.pool_share.size and cd.pool_share[i] == 0]
+    if empty:
+        sec.text.append("Not drawn (no sample of the class left in the unlabelled pool): " + ", ".join(empty))
     sec.text.append(
         f"Cumulative samples queried per class by {display_name(opt.focus)} minus "
         f"{display_name(opt.baseline)} "
