@@ -157,9 +157,7 @@ def run_train(args: argparse.Namespace) -> int:
         f"classes {list(tr.class_names)}"
     )
     print(f"net {net_cfg}\ntrain {train_cfg}", flush=True)
-    model, hist = train_network(
-        tr, va, net_cfg, train_cfg, seed=args.seed, progress=not args.quiet and sys.stderr.isatty()
-    )
+    model, hist = train_network(tr, va, net_cfg, train_cfg, seed=args.seed, progress=not args.quiet)
     print(f"trained {hist['epochs_run']} epochs (best {hist['best_epoch']}) in {hist['seconds']:.1f} s")
     if train_cfg.num_threads > 0:
         torch.set_num_threads(train_cfg.num_threads)

@@ -26,6 +26,15 @@ Where the dropout layers sit, and why: the three dropout layers precede FC2, FC3
 everything up to FC1 + ReLU is deterministic. ``trunk`` = convs + pool + FC1 + ReLU, ``head`` = [dropout,
 FC2, ReLU, dropout, FC3, ReLU, dropout, outputs]. MC-dropout then computes the trunk once per sample and
 samples only the (cheap) head T times: the convolutions are > 99% of the FLOPs.
+
+The box output and dropout (``box_dropout``, default False). The class scores always pass the three
+dropout layers. With ``box_dropout=False`` the box output reads the *same* FC2/FC3 layers along a
+dropout-free path (the "mean network", which is exactly what eval mode computes for both outputs), so
+dropout regularises and samples the class scores, the quantity the paper's uncertainty is built on, while
+the regression of t is not trained through 0.5-rate noise on every layer. Measured on a hand-made set
+where d is readable from the depth map (600 samples, 10 epochs, S=16): d MSE 0.025 with box dropout vs
+0.0084 without; the paper's reading (``box_dropout=True``) stays available. In eval mode the two are
+identical computations.
 """
 
 from __future__ import annotations
@@ -48,6 +57,7 @@ class NetConfig:
     pool: "max" or "avg" (adaptive pooling to a `pool_out` x `pool_out` grid). pool_after: the conv layer
     (1..n_conv) the pooling follows. fc: hidden units per FC layer. n_fc: FC layers (>= 1; the first is
     in the trunk). dropout: rate of the n_fc dropout layers of the head. box_outputs: 4 = (w, l, h, d).
+    box_dropout: whether the box output also passes the dropout layers (see the module docstring).
     """
 
     size: int = 100

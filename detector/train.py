@@ -21,6 +21,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -229,7 +230,8 @@ def train_network(
         n = len(tr)
         bs = train_cfg.batch_size
         bar = None
-        if progress:
+        log_lines = progress and not sys.stderr.isatty()  # a log file gets one line per epoch instead
+        if progress and not log_lines:
             from tqdm import tqdm
 
             bar = tqdm(total=train_cfg.epochs, desc="train", unit="epoch")
@@ -262,13 +264,17 @@ def train_network(
                     best_state = copy.deepcopy(model.state_dict())
                 else:
                     bad += 1
-            if bar is not None:
+            if bar is not None or log_lines:
                 post = {"loss": f"{run / n:.4f}"}
                 if va is not None:
                     post["val_acc"] = f"{hist['val_accuracy'][-1]:.3f}"
                     post["val_mse"] = f"{hist['val_mse'][-1]:.5f}"
-                bar.set_postfix(post)
-                bar.update(1)
+                if bar is not None:
+                    bar.set_postfix(post)
+                    bar.update(1)
+                else:
+                    el = time.perf_counter() - t0
+                    print(f"epoch {epoch}/{train_cfg.epochs} {post} {el:.0f} s", file=sys.stderr, flush=True)
             if (
                 va is not None
                 and train_cfg.patience > 0

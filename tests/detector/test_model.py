@@ -73,3 +73,18 @@ def test_dropout_only_in_training_or_mc_mode():
     t1, _ = net(x)
     t2, _ = net(x)
     assert not torch.allclose(t1, t2)
+
+
+def test_box_output_and_dropout():
+    torch.manual_seed(0)
+    x = torch.rand(6, 2, 16, 16)
+    net = FrustumNet(NetConfig(size=16)).eval()  # box_dropout=False: the box reads the dropout-free path
+    _, b_eval = net(x)
+    l1, b1 = net(x, mc=True)
+    l2, b2 = net(x, mc=True)
+    assert torch.allclose(b1, b_eval) and torch.allclose(b2, b_eval)
+    assert not torch.allclose(l1, l2)
+    paper = FrustumNet(NetConfig(size=16, box_dropout=True)).eval()
+    _, p1 = paper(x, mc=True)
+    _, p2 = paper(x, mc=True)
+    assert not torch.allclose(p1, p2)
