@@ -255,7 +255,7 @@ def build_scene(layout: SceneLayout) -> tuple[SceneMesh, list[PlacedObject]]:
         parts = OBJECT_BUILDERS[ob.kitti_type](orng, ob.l, ob.w, ob.h)
         l, w, h = parts.recentre()
         if ob.kitti_type in LOOSE_BOX_TYPES:
-            l, w = max(l, ob.l), max(w, ob.w)
+            l, w, h = max(l, ob.l), max(w, ob.w), max(h, ob.h)
         f0 = mb.n_faces
         # objects stand on the sidewalk when they are on it
         z0 = _support_height(road, ob.x, ob.y)

@@ -33,7 +33,7 @@ class SynthConfig:
     """Generator settings. mean_candidates: mean number of objects placed in the camera's view a
     frame (some end up hidden, too far or DontCare); mean_context: objects placed all around."""
 
-    mean_candidates: float = 6.4
+    mean_candidates: float = 5.6
     mean_context: float = 8.0
     shadows: bool = True
     lidar: LidarConfig = LidarConfig()

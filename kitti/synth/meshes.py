@@ -794,4 +794,4 @@ OBJECT_BUILDERS = {
 
 LOOSE_BOX_TYPES = ("Pedestrian", "Person_sitting", "Cyclist")
 """Types whose KITTI 3D box is looser than the body (annotators' boxes for people): the label keeps
-the sampled l, w (at least the mesh extents) around the mesh, while the 2D box stays tight."""
+the sampled l, w, h (at least the mesh extents) around the mesh, while the 2D box stays tight."""

@@ -61,12 +61,12 @@ _REL_SD: dict[str, tuple[float, float, float]] = {
 SURVIVAL_CORRECTION: dict[str, float] = {
     "Car": 1.0,
     "Van": 1.0,
-    "Truck": 1.05,
+    "Truck": 0.95,
     "Pedestrian": 1.1,
     "Person_sitting": 1.1,
     "Cyclist": 1.05,
-    "Tram": 1.15,
-    "Misc": 1.15,
+    "Tram": 1.1,
+    "Misc": 0.95,
 }
 
 CAMERA_HALF_FOV = np.radians(40.2)  # atan(609.6 / 721.5): half the horizontal field of view of image_2
@@ -666,7 +666,7 @@ def _place_scenery(pl: _Placer) -> None:
 
 
 def sample_layout(
-    rng: np.random.Generator, mean_candidates: float = 6.4, mean_context: float = 8.0
+    rng: np.random.Generator, mean_candidates: float = 5.6, mean_context: float = 8.0
 ) -> SceneLayout:
     """Sample the layout of one frame: road, scenery, objects (candidates in the camera's view first,
     then context all around), lighting. Pure numpy; no meshes."""
