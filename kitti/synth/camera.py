@@ -115,8 +115,19 @@ def frames() -> Frames:
 
 
 def transform(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """(N,3) points mapped by a 4x4 rigid transform."""
-    return p @ T[:3, :3].T + T[:3, 3]
+    """(N,3) points mapped by a 4x4 rigid transform (no BLAS call: see `rotate`)."""
+    return rotate(p, T[:3, :3].astype(p.dtype)) + T[:3, 3].astype(p.dtype)
+
+
+def rotate(p: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(N,3) vectors times R^T, i.e. each row mapped by R. einsum, not matmul: a multi-threaded BLAS
+    spinning on tall-skinny products costs more than the product on a busy 2-core machine."""
+    return np.einsum("nj,ij->ni", p, R)
+
+
+def dot3(p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N,) row-wise dot products of (N,3) vectors with one 3-vector (no BLAS call)."""
+    return p[:, 0] * v[0] + p[:, 1] * v[1] + p[:, 2] * v[2]
 
 
 @lru_cache(maxsize=2)
@@ -209,7 +220,7 @@ def sky_colour(light: Lighting, d_W: np.ndarray, rng_seed: int, clouds: bool = T
     zn = np.array(light.sky_zenith, np.float32)
     c = hz[None] * (1 - t[:, None]) + zn[None] * t[:, None]
     sun = np.array(light.sun_dir, np.float32)
-    cs = np.clip(d_W @ sun, 0, 1)
+    cs = np.clip(dot3(d_W, sun), 0, 1)
     c8 = _ipow(cs, 8)
     c += np.array(light.sun_rgb, np.float32)[None] * (0.25 * c8 + 1.5 * _ipow(c8, 25))[:, None]
     if clouds:
@@ -309,7 +320,9 @@ def _cast_primary(scene, cc: _CameraCache, mesh: SceneMesh, fn: np.ndarray, W_: 
         ftri = cprim[nb[0, flat]]
         nrm = fn[ftri]
         denom = np.einsum("ij,ij->i", nrm, cc.dirs_W[flat])
-        tt = (off[ftri] - nrm @ cc.origin_W.astype(np.float64)) / np.where(np.abs(denom) > 1e-9, denom, 1e-9)
+        tt = (off[ftri] - dot3(nrm, cc.origin_W.astype(np.float64))) / np.where(
+            np.abs(denom) > 1e-9, denom, 1e-9
+        )
         t[flat] = tt
         tri[flat] = ftri
     # everything else: cast
@@ -390,7 +403,7 @@ def render(
     t_tex = time.process_time()
 
     sun = np.array(light.sun_dir, np.float32)
-    ndl = np.clip(n_W @ sun, 0.0, 1.0)
+    ndl = np.clip(dot3(n_W, sun), 0.0, 1.0)
     shadow = np.ones(len(idx), dtype=np.float32)
     if shadows and not light.overcast:
         # shadow rays on every other pixel and row, bilinearly spread: a soft penumbra for a quarter
@@ -402,7 +415,7 @@ def render(
         li = np.nonzero(pick)[0]
         if len(li):
             R_vW = fr.T_velo_from_W[:3, :3].astype(np.float32)
-            p_velo = (p_W[li] + 0.03 * n_W[li]) @ R_vW.T + fr.T_velo_from_W[:3, 3].astype(np.float32)
+            p_velo = rotate(p_W[li] + 0.03 * n_W[li], R_vW) + fr.T_velo_from_W[:3, 3].astype(np.float32)
             srays = np.empty((len(li), 6), dtype=np.float32)
             srays[:, :3] = p_velo
             srays[:, 3:] = R_vW @ sun
@@ -441,7 +454,7 @@ def render(
         hz = np.array(light.sky_horizon, np.float32)
         env = hz + (np.array(light.sky_zenith, np.float32) - hz) * tz
         env[rz < 0] = 0.08
-        spec = _ipow(np.clip(refl_dir @ sun, 0, 1), 80) * shadow[g] * 4.0
+        spec = _ipow(np.clip(dot3(refl_dir, sun), 0, 1), 80) * shadow[g] * 4.0
         gg = gloss[g]
         col[g] += (gg * (F + 0.1 * gg))[:, None] * env + (gg * spec)[:, None] * sun_rgb
     # aerial haze towards the horizon colour

@@ -211,6 +211,11 @@ def generate_dataset(
         else:
             import multiprocessing as mp
 
+            # single-threaded BLAS / OpenMP in the workers (read when numpy loads there): the worker
+            # processes are the parallelism, and idle-spinning BLAS threads only steal their CPU
+            for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+                os.environ.setdefault(var, "1")
+
             # forkserver: workers start from a clean process (no inherited Open3D/TBB thread state)
             # that has already imported the generator, so a start costs little
             if "forkserver" in mp.get_all_start_methods():

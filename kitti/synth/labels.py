@@ -104,7 +104,7 @@ def derive_labels(
     calib = fr.calib
     H, W = instance.shape
     counts = np.bincount(instance.ravel(), minlength=len(objects) + 2)
-    pts_rect = calib.velo_to_rect(points[:, :3])
+    pts_rect = transform(calib.T_rect_from_velo, points[:, :3].astype(np.float64))
     rows: list[tuple] = []
     dontcare: list[np.ndarray] = []
     stats = {"in_view": 0, "labelled": 0, "dontcare": 0, "hidden": 0}

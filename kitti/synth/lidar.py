@@ -23,6 +23,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from kitti.synth.camera import rotate
 from kitti.synth.meshes import Mat, SceneMesh
 from kitti.synth.scene import Road
 from kitti.synth.textures import surface
@@ -114,8 +115,8 @@ def scan(
     cos_inc = np.abs(np.einsum("ij,ij->i", n, di))
     p_velo = di * r[:, None]
     R = T_W_from_velo[:3, :3].astype(np.float32)
-    p_W = p_velo @ R.T + T_W_from_velo[:3, 3].astype(np.float32)
-    n_W = n @ R.T
+    p_W = rotate(p_velo, R) + T_W_from_velo[:3, 3].astype(np.float32)
+    n_W = rotate(n, R)
     mat = mesh.mat[tri]
     refl = surface(mat, mesh.colour[tri], mesh.aux[tri], p_W, n_W, road, tex_seed, want="reflectance")
     # detection: received power ~ reflectance * cos(incidence) / range^2

@@ -22,8 +22,8 @@ def projection_errors(
 ):
     """Per label: (max |3D-box projection (clipped) - 2D box| in px, allowed px), for boxes fully in
     front of the camera. People's KITTI boxes are looser than their bodies (and their 2D boxes tight),
-    so they get ~12 px, more when they are near and big; vehicles a few pixels (or `vehicle_rel` of
-    the box height for big, near ones: a lorry's cab is lower than its box)."""
+    so they get ~12 px, or the image size of 0.6 m at their depth when nearer; vehicles a few pixels
+    (or `vehicle_rel` of the box height for big, near ones: a lorry's cab is lower than its box)."""
     W, H = size
     out = []
     for i, c in enumerate(labels.corners_rect()):
@@ -35,7 +35,10 @@ def projection_errors(
         )
         err = float(np.abs(b - labels.box2d[i]).max())
         h = labels.box2d[i, 3] - labels.box2d[i, 1]
-        allowed = max(12.0, 0.25 * h) if labels.type[i] in HUMANS else max(4.0, vehicle_rel * h)
+        if labels.type[i] in HUMANS:  # up to ~0.6 m of slack around the body, at the object's depth
+            allowed = max(12.0, 0.6 * calib.P2[0, 0] / labels.location[i, 2])
+        else:
+            allowed = max(4.0, vehicle_rel * h)
         out.append((labels.type[i], err, allowed))
     return out
 
