@@ -17,6 +17,9 @@ KITTI_SAMPLE = Path(os.environ.get("FRUSTAL_KITTI_SAMPLE", REPO.parent / "shared
 def kitti_sample() -> Path:
     """Root of the four real KITTI frames (holds ``training/``)."""
     if not (KITTI_SAMPLE / "training" / "velodyne").is_dir():
+        # In CI the sample must be there: tests have to hold on real frames, not only on ours.
+        if os.environ.get("CI"):
+            pytest.fail(f"real KITTI sample not found at {KITTI_SAMPLE} (set FRUSTAL_KITTI_SAMPLE)")
         pytest.skip(f"real KITTI sample not found at {KITTI_SAMPLE}")
     return KITTI_SAMPLE
 
