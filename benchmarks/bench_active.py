@@ -5,7 +5,9 @@
    times) against T naive full passes and against baal 2.1's ``MCCachingModule`` (an LRU cache on every
    Linear/Conv2d layer, so layers whose input did not change are not recomputed) on the same network.
    All three use the same dropout masks (one torch seed per batch and pass), so their outputs must agree;
-   the maximum absolute difference is reported. Targets: >= 10x over naive, >= 3x over baal.
+   the maximum absolute difference is reported. Targets: >= 10x over naive, >= 3x over baal. Times are
+   CPU seconds of the (single-threaded) process, so a loaded machine does not skew the ratios; the wall
+   seconds are kept in the JSON.
 2. The smoke grid (``frustal active RUN --data DATA --setting perfect --profile smoke``) as a subprocess:
    wall time and the peak RSS of the largest process (the runner or one of its workers).
 
@@ -38,12 +40,18 @@ RESULTS = Path(__file__).resolve().parent / "results" / "active.json"
 
 
 def _best_of(fn, repeats: int) -> tuple[float, object]:
+    """Best-of CPU seconds of this process (time.process_time, single-threaded torch): on a shared,
+    loaded machine wall time mostly measures the other tenants; CPU time measures the work."""
     best, out = float("inf"), None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - c0)
+        _WALL.append(time.perf_counter() - t0)
     return best, out
+
+
+_WALL: list[float] = []
 
 
 def baal_mc_probs(model: FrustumNet, maps: np.ndarray, T: int, seed: int, batch_size: int) -> np.ndarray:
@@ -76,11 +84,16 @@ def bench_mc(n: int, T: int, size: int, batch: int, repeats: int) -> dict:
     maps = (np.random.default_rng(0).random((n, 2, size, size)) < 0.15).astype(np.float16)
     rows = {}
     t_ours, ours = _best_of(lambda: mc_dropout_probs(model, maps, T, seed=1, batch_size=batch), repeats)
+    w_ours = _WALL[-1]
     t_naive, naive = _best_of(
         lambda: mc_dropout_probs(model, maps, T, seed=1, batch_size=batch, cache_trunk=False), 1
     )
-    rows["frustal trunk cache"] = {"seconds": t_ours, "max_abs_diff_vs_naive": 0.0}
-    rows["naive T full passes"] = {"seconds": t_naive, "max_abs_diff_vs_naive": 0.0}
+    rows["frustal trunk cache"] = {"seconds": t_ours, "wall_seconds": w_ours, "max_abs_diff_vs_naive": 0.0}
+    rows["naive T full passes"] = {
+        "seconds": t_naive,
+        "wall_seconds": _WALL[-1],
+        "max_abs_diff_vs_naive": 0.0,
+    }
     rows["frustal trunk cache"]["max_abs_diff_vs_naive"] = float(np.abs(ours - naive).max())
     try:
         import baal  # noqa: F401
@@ -152,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     mc = result["mc_dropout_scoring"]
     print(f"MC-dropout pool scoring: N={mc['n']} T={mc['T']} S={mc['size']} threads={mc['threads']}")
-    print(f"{'method':<28} {'seconds':>9} {'samples/s':>10} {'vs naive':>9} {'max |diff|':>11}")
+    print(f"{'method':<28} {'CPU s':>9} {'samples/s':>10} {'vs naive':>9} {'max |diff|':>11}")
     for name, r in mc["rows"].items():
         if r.get("seconds") is None:
             print(f"{name:<28} {'skipped: ' + r.get('skipped', ''):>40}")

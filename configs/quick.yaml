@@ -2,30 +2,32 @@
 # setting x 3 repeats in 90 minutes (2 cores = 10800 core-seconds) and random + ensemble-entropy x 3 of
 # the second setting in 30 minutes (3600 core-seconds).
 #
-# Cost model (CPU time, measured with time.process_time on this machine, one thread, batch 32):
-#   paper net at S=32                          7.9 ms per sample-epoch
-#   same widths, pooling after conv 1 (below)  1.1 ms per sample-epoch
+# Cost model (CPU time, time.process_time, one thread, batch 32, measured on this 2-core machine while
+# it was heavily shared, so +-2x):
+#   paper net at S=32                                  ~7.9 ms per sample-epoch
+#   pooling after conv 1, 32 kernels                   ~1.1-3.0 ms
+#   pooling after conv 1, 16 kernels (below)           ~0.7 ms
 # A grid step trains 42 networks (random, softmax, 2 x MC: 1 each; 2 x ensemble: 5 each; x 3 repeats).
-# With n0 = 20/class (<= 100), k = 60 per step and K = 18 steps a network sees
-# sum_j (n0 + j k) = 19 * 100 + 60 * 171 = 12160 labelled samples over the run, x <= 10 epochs (early
-# stopping, patience 3) = ~122k sample-epochs = ~134 core-s; x 42 = ~5600 core-s, + MC/ensemble pool
-# scoring (~1.5 core-s per pass over 4000 samples), test passes, the full reference (4000 x ~10 epochs)
-# and start-up: ~7000 core-s, inside 10800 with a margin for a loaded machine. The second setting:
-# 18 networks a step (1 + 5, x 3) = ~2400 core-s + scoring, inside 3600.
+# Epochs: a 300-sample labelled set needs ~30 epochs (~300 optimiser steps) before the network leaves the
+# "always Small Vehicle" plateau (16 epochs: test accuracy 0.767 = the majority share; 33 epochs: 0.903;
+# the full 1600-sample pool: 0.912), hence epochs 30, patience 5, min_updates 300.
+# With n0 = 20/class (<= 100), k = 60 and K = 15 a network sees sum_j (n0 + j k) = 16 * 100 + 60 * 120 =
+# 8800 labelled samples over the run, x ~30 epochs = ~264k sample-epochs = ~185 core-s; x 42 = ~7800
+# core-s, + pool scoring (MC: trunk once, ~0.3 ms a sample; ensembles: 5 passes) and test passes per
+# step, the full reference and start-up: ~9000 core-s of the 10800. The second setting (3 classes:
+# n0 <= 60; 18 networks a step) ~3300 core-s of 3600. NOT yet verified end to end: the first
+# measurement (below, the report) ran on a 300-frame set while the machine was shared by six jobs.
 #
 # Scale chosen and why:
 # - S=32 maps (paper 100): the synthetic objects' silhouettes survive at 32 px; cost falls ~10x.
-# - The paper's widths (4 conv x 32 kernels, 3 FC x 256, dropout 0.5 after the trunk) but the pooling
-#   right after conv 1 (detector's pool_after=1 speed option): 7x cheaper; MC-dropout and ensembles
-#   see the same head as in the paper, which is where the uncertainty comes from.
-# - Pool of 4000 samples (paper 31500), test 1500 (6000), val 400 (3000): the pool stays ~3x larger than
-#   the final labelled set (n0 + 18 x 60 = ~1180, the paper ends at 13000 of 31500), so the query has a
-#   real choice and the labelled fraction covers the paper's range where AL helps (10-40% of the pool).
-# - 20 per class to start (paper 200) and 60 per step (200): the ratio step/initial set is kept
-#   (k = 3 n0 / 5 ~ paper's 200 / 1000 x 3); 18 steps (60) so that random approaches the fully trained
-#   network by the end and the label-saving at "within 2% of full" can be read off.
+# - 4 conv layers of 16 kernels (paper 32) with the pooling right after conv 1 (detector's pool_after=1
+#   speed option), 3 FC x 256 and dropout 0.5 after the trunk as in the paper: MC-dropout and the
+#   ensembles see the paper's head, which is where the uncertainty comes from.
+# - Pool of 4000 samples (paper 31500), test 1500 (6000), val 400 (3000): the pool stays ~4x larger than
+#   the final labelled set (n0 + 15 x 60 = ~1000; the paper ends at 13000 of 31500), so the query has a
+#   real choice and the labelled fraction covers the paper's range where AL helps (5-30% of the pool).
+# - 20 per class to start (paper 200) and 60 per step (200), 15 steps (60).
 # - T=20 and E=5 as in the paper: estimator quality is the subject of the comparison.
-# - min_updates 150: a labelled set of 100 would otherwise get ~30 optimiser steps only.
 # Data: the first setting needs ~6000 ground-truth objects (a ~900-frame synthetic set, or a
 # KITTI-size one, capped by pool_max/val_max/test_max).
 data:
@@ -35,16 +37,16 @@ data:
   test_max: 1500
 extract:
   frustum: {size: 32, context: 2}
-net: {channels: 32, n_conv: 4, pool: max, pool_out: 8, pool_after: 1, fc: 256, n_fc: 3, dropout: 0.5}
-train: {epochs: 10, batch_size: 32, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0, patience: 3,
+net: {channels: 16, n_conv: 4, pool: max, pool_out: 8, pool_after: 1, fc: 256, n_fc: 3, dropout: 0.5}
+train: {epochs: 30, batch_size: 32, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0, patience: 5,
         val_max: 400}
 loop:
   initial_per_class: 20
   query_size: 60
-  steps: 18
+  steps: 15
   mc_samples: 20
   ensemble_members: 5
   ensemble_strategy: sequential
-  min_updates: 150
+  min_updates: 300
   max_epochs: 60
 workers: 2

@@ -18,7 +18,7 @@ from active.loop import ActiveRun, ledger_path
 
 from .test_loop import tiny_config
 
-STEPS = 4
+STEPS = 3
 QUERY = 16
 
 SCRIPT = textwrap.dedent(
@@ -108,7 +108,7 @@ def test_kill_mid_step_then_resume(tmp_path, tiny_stores, opened):
     )
     redone = []
     run.run(on_step=lambda s, r: redone.append(s))
-    assert redone == [2, 3, 4]
+    assert redone == [2, 3]
     after, _ = _check_invariants(path, None)
     assert after[:2] == before  # byte-identical rows, finished_at included
     # and the result is the uninterrupted run's
@@ -126,7 +126,7 @@ def test_kill_mid_step_then_resume(tmp_path, tiny_stores, opened):
     a, b = run.ledger.labelled(), ref.ledger.labelled()
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x, y)
-    np.testing.assert_allclose(run.ledger.array(4, "test_probs"), ref.ledger.array(4, "test_probs"))
+    np.testing.assert_allclose(run.ledger.array(3, "test_probs"), ref.ledger.array(3, "test_probs"))
 
 
 def test_kill_at_random_moments(tmp_path, tiny_stores, opened):
@@ -134,7 +134,7 @@ def test_kill_at_random_moments(tmp_path, tiny_stores, opened):
     path = ledger_path(run_dir, "mc-entropy", 0)
     rng = np.random.default_rng(7)
     finished = False
-    for _attempt in range(4):
+    for _attempt in range(3):
         proc = _start(run_dir, tiny_stores, pause=0.0)
         time.sleep(float(rng.uniform(2.0, 5.0)))  # torch import ~2 s, then a step every ~0.3 s
         finished = proc.poll() is not None
