@@ -218,3 +218,23 @@ def test_wrong_output_layout_is_a_clear_error(tmp_path) -> None:
     src = DnnSource(_card(tmp_path, model, "yolov8", (64, 32), "stretch"))
     with pytest.raises(ValueError, match=r"expects \(1, 4\+4, N\)"):
         src.detect(np.zeros((32, 64, 3), np.uint8))
+
+
+def test_default_detector_card_and_model(kitti_sample) -> None:
+    """The committed default (`pretrained`): card valid, ONNX <= 10 MB, runs on a real frame."""
+    import kitti
+    import proposals
+    from proposals.dnn import DEFAULT_CARD
+
+    card = load_card(DEFAULT_CARD)
+    assert card.decoder == "frustal" and {"Small Vehicle", "Human"} <= set(card.class_map.values())
+    assert card.model.stat().st_size <= 10e6
+    assert card.provenance["stages"], "the card records how the weights were made"
+    ds = kitti.KittiDataset(kitti_sample)
+    frame = ds.frame(ds.ids("all")[0])
+    boxes = proposals.get_source("pretrained").propose(frame)
+    w, h = frame.image_size
+    assert len(boxes) <= card.max_detections
+    assert (boxes.xyxy[:, [0, 2]] <= w).all() and (boxes.xyxy[:, [1, 3]] <= h).all()
+    assert (boxes.scores >= card.score_threshold).all()
+    assert set(boxes.classes.tolist()) <= {PAPER_CLASSES.index(c) for c in card.class_map.values()}
