@@ -31,7 +31,7 @@ def make_store(path: Path, n: int, seed: int, size: int = 12, class_p=(0.6, 0.3,
         y, x = corners[(labels[i] + 1) % len(CLASSES)]
         maps[i, 0, y : y + h, x : x + h] += 0.4
     base = np.array([[0.55, 0.2, 0.38, 0.3], [0.22, 0.04, 0.44, 0.2], [0.85, 0.5, 0.8, 0.4]], np.float32)
-    targets = base[labels] + 0.02 * rng.standard_normal((n, 4)).astype(np.float32)
+    targets = np.clip(base[labels] + 0.02 * rng.standard_normal((n, 4)), 0.01, None).astype(np.float32)
     table = empty_table(n)
     frames = frames or [f"{k:06d}" for k in range(max(1, n // 5))]
     table["frame_id"] = [frames[i % len(frames)] for i in range(n)]

@@ -19,6 +19,7 @@ TINY = [
     "--set", "net.channels=4", "--set", "net.pool_out=4", "--set", "net.fc=16", "--set", "net.pool_after=4",
     "--set", "train.epochs=2", "--set", "loop.initial_per_class=8", "--set", "loop.query_size=16",
     "--set", "loop.steps=2", "--set", "loop.mc_samples=4", "--set", "loop.ensemble_members=2",
+    "--set", "loop.min_updates=0",
 ]  # fmt: skip
 
 
