@@ -101,6 +101,7 @@ def bench_mc(n: int, T: int, size: int, batch: int, repeats: int) -> dict:
         t_baal, b = _best_of(lambda: baal_mc_probs(model, maps, T, seed=1, batch_size=batch), repeats)
         rows["baal 2.1 MCCachingModule"] = {
             "seconds": t_baal,
+            "wall_seconds": _WALL[-1],
             "max_abs_diff_vs_naive": float(np.abs(b - naive).max()),
         }
     except ImportError:
