@@ -9,6 +9,8 @@ Schema (``docs/contracts.md``, read by eval/ without importing this package):
   creation (so eval can count the pool's classes), a person's answer is NULL until given.
 - ``steps(step INTEGER PRIMARY KEY, n_labelled, accuracy, mse, mse_w, mse_l, mse_h, mse_d, per_class_accuracy
   TEXT JSON, ensemble_accuracy, ensemble_mse, train_seconds, score_seconds, checkpoint_sha, finished_at)``.
+  ``ensemble_*``: the ensemble average's metrics; for MC-dropout ``ensemble_accuracy`` is the T-pass mean's
+  (its ``ensemble_mse`` NULL: boxes are not sampled); NULL for a single softmax.
 - ``arrays(step INTEGER, name TEXT, data BLOB, PRIMARY KEY(step, name))``: ``np.save`` bytes.
 
 Extra tables (frustal-internal, not part of the contract): ``pending(step, samples JSON, pool_scores BLOB)``

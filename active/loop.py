@@ -293,6 +293,12 @@ class ActiveRun:
                 pred.extra_probs, pred.extra_boxes, labels, targets, self.background, self.class_names
             )
             row["ensemble_accuracy"], row["ensemble_mse"] = e["accuracy"], e["mse"]
+        elif (
+            pred.samples.shape[2] > 1
+        ):  # MC-dropout: the accuracy of the T-pass mean (its boxes: not sampled)
+            row["ensemble_accuracy"] = (
+                float((pred.mean_probs.argmax(axis=1) == labels).mean()) if len(labels) else None
+            )
         folder = checkpoint_dir(self.run_dir, self.strategy.name, self.repeat, step)
         if folder.exists():  # left by a run killed before its commit: redo
             shutil.rmtree(folder)

@@ -70,10 +70,11 @@ def test_loop_end_to_end(tmp_path, opened, strategy):
         q = samples[lstep == 2]
         rest = np.setdiff1d(np.flatnonzero(np.isfinite(sc)), q)
         assert sc[q].min() >= sc[rest].max()
-        if strategy == "ensemble-entropy":
-            assert steps[-1]["ensemble_accuracy"] is not None
-        else:
+        if strategy == "random":
             assert steps[-1]["ensemble_accuracy"] is None
+        else:  # the ensemble average, or the MC-dropout mean
+            assert 0 <= steps[-1]["ensemble_accuracy"] <= 1
+        assert (steps[-1]["ensemble_mse"] is not None) == (strategy == "ensemble-entropy")
     # only the newest step's networks stay on disk
     ck = sorted(p.name for p in (tmp_path / "checkpoints" / f"{strategy}__r0").iterdir())
     assert ck == ["step_003"]
