@@ -10,7 +10,9 @@
 # A grid step trains 42 networks (random, softmax, 2 x MC: 1 each; 2 x ensemble: 5 each; x 3 repeats).
 # Epochs: a 300-sample labelled set needs ~30 epochs (~300 optimiser steps) before the network leaves the
 # "always Small Vehicle" plateau (16 epochs: test accuracy 0.767 = the majority share; 33 epochs: 0.903;
-# the full 1600-sample pool: 0.912), hence epochs 30, patience 5, min_updates 300.
+# the full 1600-sample pool: 0.912), hence epochs 30, min_epochs 25 (early stopping on the plateau
+# otherwise ends a third of the trainings there: a 6-step run showed 5 s trainings stuck at 0.767 next
+# to 25 s ones at 0.87-0.90), patience 5, min_updates 300.
 # With n0 = 20/class (<= 100), k = 60 and K = 15 a network sees sum_j (n0 + j k) = 16 * 100 + 60 * 120 =
 # 8800 labelled samples over the run, x ~30 epochs = ~264k sample-epochs = ~185 core-s; x 42 = ~7800
 # core-s, + pool scoring (MC: trunk once, ~0.3 ms a sample; ensembles: 5 passes) and test passes per
@@ -38,8 +40,8 @@ data:
 extract:
   frustum: {size: 32, context: 2}
 net: {channels: 16, n_conv: 4, pool: max, pool_out: 8, pool_after: 1, fc: 256, n_fc: 3, dropout: 0.5}
-train: {epochs: 30, batch_size: 32, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0, patience: 5,
-        val_max: 400}
+train: {epochs: 30, min_epochs: 25, batch_size: 32, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0,
+        patience: 5, val_max: 400}
 loop:
   initial_per_class: 20
   query_size: 60
