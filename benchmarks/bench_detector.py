@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     rows = []
     for size in args.sizes:
-        for pool_after in (4, 2):
+        for pool_after in (4, 2, 1):
             cfg = NetConfig(size=size, pool_after=pool_after)
             n = max(128, n_train * (32 * 32) // (size * size))
             tr = train_rate(cfg, n, args.threads)

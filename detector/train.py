@@ -306,6 +306,7 @@ def train_network(
 # ----------------------------------------------------------------------------------------------- ensembles
 
 ENSEMBLE_STRATEGIES = ("auto", "sequential", "processes")
+AUTO_PROCESS_MIN_SAMPLE_EPOCHS = 50_000
 
 
 def _member_worker(
@@ -333,8 +334,9 @@ def train_ensemble(
 
     strategy: "sequential" (one after the other, torch's threads as set in `train_cfg`), "processes"
     (`workers` spawned single-thread worker processes, each training whole members; the data are shared
-    through torch's shared memory, not copied), or "auto" (processes when >= 2 members and >= 2 CPU cores;
-    the faster one in `benchmarks/bench_detector.py`). seeds default to 0..members-1.
+    through torch's shared memory, not copied), or "auto" (processes when >= 2 members, >= 2 CPU cores and
+    a member trains >= 50k sample-epochs, else sequential; see `benchmarks/bench_detector.py`).
+    seeds default to 0..members-1.
     """
     if strategy not in ENSEMBLE_STRATEGIES:
         raise ValueError(f"train_ensemble: strategy {strategy!r} not in {ENSEMBLE_STRATEGIES}")
@@ -342,9 +344,13 @@ def train_ensemble(
     if len(seeds) != members:
         raise ValueError(f"train_ensemble: {members} members but {len(seeds)} seeds")
     ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    if strategy == "auto":
-        strategy = "processes" if members >= 2 and ncpu >= 2 else "sequential"
     tr = to_tensors(train)
+    if strategy == "auto":
+        # Spawning a worker costs seconds (a fresh interpreter importing torch): measured in
+        # benchmarks/bench_detector.py, processes lose badly on small trainings, so they are used only
+        # when every member has real work (>= AUTO_PROCESS_MIN_SAMPLE_EPOCHS sample-epochs).
+        big = len(tr) * train_cfg.epochs >= AUTO_PROCESS_MIN_SAMPLE_EPOCHS
+        strategy = "processes" if members >= 2 and ncpu >= 2 and big else "sequential"
     va = to_tensors(val, limit=train_cfg.val_max) if val is not None and len(val.labels) else None
     models: list[FrustumNet] = []
     hists: list[dict[str, Any]] = []
