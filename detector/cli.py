@@ -17,6 +17,10 @@ every frame of a split and writes one KITTI result file per frame (16 fields, ``
   (y += h/2, y pointing down);
 - score: the class probability times the proposal's score.
 
+Proposals whose frustum holds no LiDAR point are not written (``--keep-empty`` writes them): the network
+has nothing to see there, and a checkpoint without a Background class would otherwise call every
+empty detector box (sky, far away) an object.
+
 With ``--mc-samples T`` a ``PRED_DIR/<id>.json`` beside each file lists per written detection (in line
 order) the MC-dropout mean probabilities, predictive entropy and mutual information (nats) and the
 spread of d. When a frame has labels, each proposal is matched to the labelled boxes (IoU >= 0.5) and the
@@ -236,6 +240,11 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
         help="MC-dropout passes; adds <id>.json with entropy and mutual information",
     )
     parser.add_argument("--max-frames", type=int, default=0, help="only the first N frames (0 = all)")
+    parser.add_argument(
+        "--keep-empty",
+        action="store_true",
+        help="also write proposals whose frustum holds no LiDAR point (default: dropped)",
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's choice)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no per-object table")
 
@@ -335,6 +344,9 @@ def run_detect(args: argparse.Namespace) -> int:
         n_prop += len(boxes)
         maps, info = extract_frame(frame, boxes, fcfg)
         keep = ~np.asarray(info["zero_size"], dtype=bool) if len(boxes) else np.zeros(0, bool)
+        if not args.keep_empty and len(boxes):
+            # no LiDAR point in the (padded) frustum: nothing for the network to see, no detection
+            keep &= ~np.asarray(info["empty"], dtype=bool)
         res = predict(model, maps, mc_samples=args.mc_samples) if len(boxes) else None
         lines: dict[str, list] = {k: [] for k in ("type", "box", "hwl", "loc", "score")}
         mc_rows = []

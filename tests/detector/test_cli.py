@@ -193,3 +193,22 @@ def test_detect_bad_mc_samples(kitti_sample, tiny_checkpoint, tmp_path, capsys, 
         ]
     )
     assert rc == 1
+
+
+def test_detect_pretrained_drops_empty_frustums(kitti_sample, tiny_checkpoint, tmp_path):
+    from pathlib import Path
+
+    card = Path(__file__).resolve().parents[2] / "proposals" / "models" / "frustal_det.yaml"
+    if not card.is_file():
+        pytest.skip("frustal's pretrained proposal model is not installed")
+    out, out_all = tmp_path / "p", tmp_path / "p_all"
+    args = [str(kitti_sample), "--proposals", "pretrained", "--checkpoint", str(tiny_checkpoint), "--quiet"]
+    assert detect_main([*args, "--out", str(out)]) == 0
+    assert detect_main([*args, "--out", str(out_all), "--keep-empty"]) == 0
+    files, labels = _read_all(out)
+    assert len(files) == 4
+    for f in files:
+        assert all(len(line.split()) == 16 for line in f.read_text().splitlines())
+    s, s_all = (json.loads((d / "summary.json").read_text()) for d in (out, out_all))
+    assert s["proposals"] == s_all["proposals"] == s_all["detections"]  # no Background class: all written
+    assert s["detections"] <= s_all["detections"]
