@@ -38,7 +38,9 @@ format: setup
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
+# onnxruntime and baal are the benchmarks' baselines only (the `bench` extra).
 bench: setup
+	$(BIN)/python -m pip install -q -e '.[bench]' 2>&1 | sed "/^WARNING: Location/d"
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
 
 clean:
