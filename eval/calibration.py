@@ -23,6 +23,7 @@ reported as mean and std over repeats.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,25 +156,38 @@ class CalibrationSeries:
     ece: np.ndarray
 
 
-def calibration_series(
-    run: Run, strategy: str, n_bins: int = 10, mode: str = "all", min_count: int = MIN_COUNT
-) -> CalibrationSeries:
-    """The calibration error and ECE at every finished step of every repeat of ``strategy``."""
+def per_step_measures(
+    run: Run, strategy: str, measure: Callable[[np.ndarray, np.ndarray], tuple[float, ...]], n_out: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Apply ``measure(probs (N,C), labels (N,)) -> n_out floats`` to the estimator's test prediction at
+    every finished step of every repeat of ``strategy``.
+
+    Returns steps (T,) and values (n_out, R, T), NaN where a repeat has not finished a step or lacks arrays.
+    """
     ledgers = run.ledgers.get(strategy, [])
     steps = sorted({s for led in ledgers for s in led.finished_steps()})
-    err = np.full((len(ledgers), len(steps)), np.nan)
-    ec = np.full_like(err, np.nan)
+    out = np.full((n_out, len(ledgers), len(steps)), np.nan)
     for i, led in enumerate(ledgers):
         labels = led.test_labels
         if labels is None:
             continue
         for j, s in enumerate(steps):
             p = estimator_probs(led, s)
-            if p is None:
-                continue
-            err[i, j] = calibration_error(p, labels, n_bins, mode, min_count)
-            ec[i, j] = ece(p, labels, n_bins)
-    return CalibrationSeries(strategy, np.array(steps, np.int64), err, ec)
+            if p is not None:
+                out[:, i, j] = measure(p, labels)
+    return np.array(steps, np.int64), out
+
+
+def calibration_series(
+    run: Run, strategy: str, n_bins: int = 10, mode: str = "all", min_count: int = MIN_COUNT
+) -> CalibrationSeries:
+    """The calibration error and ECE at every finished step of every repeat of ``strategy``."""
+
+    def measure(p: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
+        return calibration_error(p, labels, n_bins, mode, min_count), ece(p, labels, n_bins)
+
+    steps, (err, ec) = per_step_measures(run, strategy, measure, 2)
+    return CalibrationSeries(strategy, steps, err, ec)
 
 
 def pooled_reliability(

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.calibration import estimator_probs
+from eval.calibration import estimator_probs, per_step_measures
 from eval.ledger_io import Run
 
 EPS = 1e-12
@@ -117,22 +117,13 @@ def sparsification_series(
     run: Run, strategy: str, fractions: np.ndarray | None = None
 ) -> SparsificationSeries:
     """The error sum at every finished step of every repeat of ``strategy``."""
-    ledgers = run.ledgers.get(strategy, [])
-    steps = sorted({s for led in ledgers for s in led.finished_steps()})
-    es = np.full((len(ledgers), len(steps)), np.nan)
-    en = np.full_like(es, np.nan)
-    for i, led in enumerate(ledgers):
-        labels = led.test_labels
-        if labels is None:
-            continue
-        for j, s in enumerate(steps):
-            p = estimator_probs(led, s)
-            if p is None:
-                continue
-            c = sparsification_from_probs(p, labels, fractions)
-            es[i, j] = c.error_sum
-            en[i, j] = c.error_sum_normalised
-    return SparsificationSeries(strategy, np.array(steps, np.int64), es, en)
+
+    def measure(p: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
+        c = sparsification_from_probs(p, labels, fractions)
+        return c.error_sum, c.error_sum_normalised
+
+    steps, (es, en) = per_step_measures(run, strategy, measure, 2)
+    return SparsificationSeries(strategy, steps, es, en)
 
 
 def mean_curve_at(
