@@ -2,7 +2,7 @@
 
 1. a small synthetic KITTI-format dataset (``frustal synth``), and a picture of one frame (``frustal viz``);
 2. the recall of the proposal stage for frustal's own image detector (``frustal recall``, Table II);
-3. an active-learning grid of the paper's first setting (``frustal active``, profile ``smoke`` by default);
+3. an active-learning grid of the paper's first setting (``frustal active``, profile ``demo`` by default);
 4. the report with the paper's tables and figures (``frustal report``), whose path is printed last.
 
 Every stage skips what is already on disk, so a killed demo picks up where it stopped.
@@ -36,7 +36,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=300, help="synthetic frames (default 300)")
     p.add_argument("--seed", type=int, default=7, help="dataset seed (default 7)")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--profile", default="smoke", help="active-learning profile (default smoke)")
+    p.add_argument("--profile", default="demo", help="profile (default demo: configs/demo.yaml)")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--strategies", default=STRATEGIES)
     args = p.parse_args(argv)
