@@ -17,7 +17,7 @@ from frustum.config import ExtractConfig
 from kitti.config import apply_overrides, from_dict, load_yaml
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
-PROFILES = ("smoke", "quick", "paper")
+PROFILES = ("smoke", "demo", "quick", "paper")
 
 
 @dataclass(frozen=True)
