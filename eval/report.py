@@ -65,6 +65,22 @@ class Section:
     files: list[Path] = field(default_factory=list)
 
 
+def _series_rows(run: Run, series: dict, columns: dict[str, str]) -> list[dict]:
+    """CSV rows, one per (strategy, repeat, finished step), of per-step series whose ``columns``
+    (CSV name -> attribute holding a (R, T) array) are written rounded; NaN in the first column = skipped."""
+    rows = []
+    for s, v in series.items():
+        arrays = {col: getattr(v, attr) for col, attr in columns.items()}
+        first = next(iter(arrays.values()))
+        for i, led in enumerate(run.ledgers[s]):
+            for j, st in enumerate(v.steps):
+                if np.isfinite(first[i, j]):
+                    values = {col: round(float(a[i, j]), 5) for col, a in arrays.items()}
+                    key = {"strategy": s, "name": display_name(s), "repeat": led.repeat, "step": int(st)}
+                    rows.append({**key, **values})
+    return rows
+
+
 def _write(path: Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
@@ -258,21 +274,7 @@ def _calibration_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         "ECE = top-label, count-weighted. Steps chosen as the paper's 5, 15, 30, 55 of 60, scaled to this "
         "run's length."
     )
-    rows = []
-    for s, v in series.items():
-        for i, led in enumerate(run.ledgers[s]):
-            for j, st in enumerate(v.steps):
-                if np.isfinite(v.error[i, j]):
-                    rows.append(
-                        {
-                            "strategy": s,
-                            "name": display_name(s),
-                            "repeat": led.repeat,
-                            "step": int(st),
-                            "calibration_error": round(float(v.error[i, j]), 5),
-                            "ece": round(float(v.ece[i, j]), 5),
-                        }
-                    )
+    rows = _series_rows(run, series, {"calibration_error": "error", "ece": "ece"})
     sec.files.append(_write(out / "calibration.csv", tables.to_csv(rows)))
     summary = []
     for s, v in series.items():
@@ -320,21 +322,9 @@ def _sparsification_section(run: Run, out: Path, opt: ReportOptions) -> Section:
         "(unnormalised, "
         "nats; the version normalised by the error at 0% is in the CSV)."
     )
-    rows = []
-    for s, v in series.items():
-        for i, led in enumerate(run.ledgers[s]):
-            for j, st in enumerate(v.steps):
-                if np.isfinite(v.error_sum[i, j]):
-                    rows.append(
-                        {
-                            "strategy": s,
-                            "name": display_name(s),
-                            "repeat": led.repeat,
-                            "step": int(st),
-                            "error_sum": round(float(v.error_sum[i, j]), 5),
-                            "error_sum_normalised": round(float(v.error_sum_normalised[i, j]), 5),
-                        }
-                    )
+    rows = _series_rows(
+        run, series, {"error_sum": "error_sum", "error_sum_normalised": "error_sum_normalised"}
+    )
     sec.files.append(_write(out / "sparsification.csv", tables.to_csv(rows)))
     summary = [
         {
