@@ -178,9 +178,7 @@ def plot_calibration(
     if steps:
         axes[0].legend(fontsize=7.5, loc="upper left")
     ax = axes[-1]
-    for s, ser in series.items():
-        m, sd = _mean_std(ser.error)
-        _band(ax, ser.steps.astype(float), m, sd, colour(s), ESTIMATOR_LABELS.get(s, display_name(s)))
+    _series_bands(ax, series, "error")
     ax.set_xlabel("Query step", fontsize=9)
     ax.set_ylabel("Calibration error", fontsize=9)
     ax.set_title("Calibration error" + (f"\n({n_repeats_note})" if n_repeats_note else ""), fontsize=10)
@@ -193,9 +191,7 @@ def plot_calibration(
 def plot_ece(series: dict[str, CalibrationSeries], path: Path, *, dpi: int = DPI) -> Path:
     """ECE (top-label, count-weighted) vs query step, beside the paper's calibration error."""
     fig, ax = plt.subplots(figsize=(5.2, 3.6))
-    for s, ser in series.items():
-        m, sd = _mean_std(ser.ece)
-        _band(ax, ser.steps.astype(float), m, sd, colour(s), ESTIMATOR_LABELS.get(s, display_name(s)))
+    _series_bands(ax, series, "ece")
     ax.set_xlabel("Query step")
     ax.set_ylabel("Expected calibration error (top label)")
     ax.set_title("ECE vs query step", fontsize=10)
@@ -203,6 +199,13 @@ def plot_ece(series: dict[str, CalibrationSeries], path: Path, *, dpi: int = DPI
     _style(ax)
     fig.tight_layout()
     return _save(fig, path, dpi)
+
+
+def _series_bands(ax: plt.Axes, series: dict, attr: str) -> None:
+    """One mean +- std band per estimator of a per-step series' (R, T) array ``attr`` vs query step."""
+    for s, ser in series.items():
+        m, sd = _mean_std(getattr(ser, attr))
+        _band(ax, ser.steps.astype(float), m, sd, colour(s), ESTIMATOR_LABELS.get(s, display_name(s)))
 
 
 def _mean_std(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -246,9 +249,7 @@ def plot_sparsification(
     a.set_xlabel("Fraction of most uncertain predictions removed (%)")
     a.set_ylabel("Mean cross-entropy of the rest (nats)")
     _style(a)
-    for s, ser in series.items():
-        m, sd = _mean_std(ser.error_sum)
-        _band(b, ser.steps.astype(float), m, sd, colour(s), ESTIMATOR_LABELS.get(s, display_name(s)))
+    _series_bands(b, series, "error_sum")
     b.set_xlabel("Query step")
     b.set_ylabel("Error sum (nats)")
     b.set_title("(b) Error sum vs query step (smaller is better)", fontsize=10)
