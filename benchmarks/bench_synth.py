@@ -1,7 +1,8 @@
 """Synthetic KITTI generator throughput: frames/s with 2 workers against 1 worker (the baseline,
 measured in the same run), CPU seconds per frame and its stages, and bytes per frame on disk.
 
-    python benchmarks/bench_synth.py [--frames 16] [--workers 2] [--out benchmarks/results/synth.json]
+    python benchmarks/bench_synth.py [--frames 16] [--workers 2] [--camera-step 1|2]
+                                     [--out benchmarks/results/synth.json]
 
 Wall-clock frames/s depend on what else runs on the machine; the CPU seconds per frame (measured in
 the 1-worker run, in-process, and per stage with process_time) do not much, and
@@ -22,14 +23,14 @@ from pathlib import Path
 import numpy as np
 
 
-def _run(root: Path, frames: int, workers: int, seed: int) -> dict:
+def _run(root: Path, frames: int, workers: int, seed: int, step: int) -> dict:
     from kitti.synth.generate import SynthConfig, generate_dataset
 
     if root.exists():
         shutil.rmtree(root)
     t0 = time.perf_counter()
     c0 = time.process_time()
-    stats = list(generate_dataset(root, frames, seed, workers, SynthConfig(), progress=False))
+    stats = list(generate_dataset(root, frames, seed, workers, SynthConfig(camera_step=step), progress=False))
     wall = time.perf_counter() - t0
     cpu_main = time.process_time() - c0
     return {"wall": wall, "cpu_main": cpu_main, "stats": stats}
@@ -40,17 +41,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=16)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=123)
+    ap.add_argument("--camera-step", type=int, choices=(1, 2), default=1)
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "synth.json")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-    from kitti.synth.generate import generate_frame
+    from kitti.synth.generate import SynthConfig, generate_frame
 
-    generate_frame(args.seed, 10_000)  # warm-up: imports, ray/beam caches (not timed)
+    # warm-up: imports, ray/beam caches (not timed)
+    generate_frame(args.seed, 10_000, SynthConfig(camera_step=args.camera_step))
     tmp = Path(tempfile.mkdtemp(prefix="bench_synth_"))
     try:
-        base = _run(tmp / "w1", args.frames, 1, args.seed)
-        par = _run(tmp / f"w{args.workers}", args.frames, args.workers, args.seed)
+        base = _run(tmp / "w1", args.frames, 1, args.seed, args.camera_step)
+        par = _run(tmp / f"w{args.workers}", args.frames, args.workers, args.seed, args.camera_step)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -81,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "frames": args.frames,
         "workers": args.workers,
+        "camera_step": args.camera_step,
         "fps_1_worker": round(fps1, 3),
         f"fps_{args.workers}_workers": round(fpsN, 3),
         "speedup": round(fpsN / fps1, 3),

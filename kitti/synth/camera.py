@@ -130,17 +130,23 @@ def dot3(p: np.ndarray, v: np.ndarray) -> np.ndarray:
     return p[:, 0] * v[0] + p[:, 1] * v[1] + p[:, 2] * v[2]
 
 
-@lru_cache(maxsize=2)
-def camera_rays(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+@lru_cache(maxsize=4)
+def camera_rays(width: int, height: int, step: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Primary rays of image_2 in the velodyne frame: (origin (3,), directions (H*W,3) float32).
 
     A direction has rect z = 1 (so the hit distance is the rectified depth minus the camera's tiny
-    z offset), row-major over pixels (v, u) at integer pixel coordinates."""
+    z offset), row-major over pixels (v, u) of a width x height grid. step 1: the rays pass through
+    the integer pixel coordinates of image_2; step s: through the centres of s x s pixel blocks,
+    u = s*i + (s-1)/2 (the convention of cv2.resize, so an s-times upsampled render lines up)."""
     fr = frames()
     P = fr.calib.P2
     K = P[:, :3]
     C_rect = -np.linalg.solve(K, P[:, 3])
-    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    off = (step - 1) / 2.0
+    u, v = np.meshgrid(
+        np.arange(width, dtype=np.float64) * step + off,
+        np.arange(height, dtype=np.float64) * step + off,
+    )
     pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
     d_rect = np.linalg.solve(K, pix.T).T
     d_rect /= d_rect[:, 2:3]
@@ -153,7 +159,7 @@ def camera_rays(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
 @dataclass(frozen=True)
 class _CameraCache:
     """Per-image-size constants: the ray tensor (zero-copy over `rays`), the camera centre in W,
-    unit view directions in W (H*W,3), the vignetting map, a sensor-noise tile and the rays' lengths."""
+    unit view directions in W (H*W,3), the vignetting map and the rays' lengths."""
 
     rays: np.ndarray
     tensor: object
@@ -161,15 +167,14 @@ class _CameraCache:
     dirs_W: np.ndarray
     dirs_W_unit: np.ndarray
     vignette: np.ndarray
-    noise: np.ndarray
     ray_len: np.ndarray
 
 
-@lru_cache(maxsize=2)
-def _camera_cache(width: int, height: int) -> _CameraCache:
+@lru_cache(maxsize=4)
+def _camera_cache(width: int, height: int, step: int = 1) -> _CameraCache:
     import open3d as o3d
 
-    origin, dirs = camera_rays(width, height)
+    origin, dirs = camera_rays(width, height, step)
     rays = np.empty((len(dirs), 6), dtype=np.float32)
     rays[:, :3] = origin
     rays[:, 3:] = dirs
@@ -181,11 +186,8 @@ def _camera_cache(width: int, height: int) -> _CameraCache:
     yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
     r2 = ((xx - width / 2) / (width / 2)) ** 2 * 0.6 + ((yy - height / 2) / (height / 2)) ** 2 * 0.25
     vignette = (1.0 - 0.18 * r2).astype(np.float32)
-    noise = np.random.default_rng(12345).normal(0, 1.0, (height + 32, width + 32, 3)).astype(np.float32)
     ray_len = np.linalg.norm(dirs_W, axis=1).astype(np.float32)
-    return _CameraCache(
-        rays, o3d.core.Tensor.from_numpy(rays), origin_W, dirs_W, unit, vignette, noise, ray_len
-    )
+    return _CameraCache(rays, o3d.core.Tensor.from_numpy(rays), origin_W, dirs_W, unit, vignette, ray_len)
 
 
 def _tone_lut() -> np.ndarray:
@@ -248,8 +250,8 @@ def _normals(mesh: SceneMesh) -> tuple[np.ndarray, np.ndarray]:
     return fn.astype(np.float32), vn.astype(np.float32)
 
 
-@lru_cache(maxsize=2)
-def _coarse_index(width: int, height: int):
+@lru_cache(maxsize=4)
+def _coarse_index(width: int, height: int, step: int = 1):
     """Index arrays of the 2x-subsampled primary-ray grid: the coarse pixels' flat full-res indices
     (Nc,), the coarse grid shape, and for every full-res pixel its 4 coarse neighbours (4, H*W)."""
     import open3d as o3d
@@ -262,11 +264,11 @@ def _coarse_index(width: int, height: int):
     nb = np.stack(
         [(r0 * Wc + c0).ravel(), (r0 * Wc + c1).ravel(), (r1 * Wc + c0).ravel(), (r1 * Wc + c1).ravel()]
     )
-    rays = np.ascontiguousarray(_camera_cache(width, height).rays[coarse_full])
+    rays = np.ascontiguousarray(_camera_cache(width, height, step).rays[coarse_full])
     return coarse_full, (Hc, Wc), nb, rays, o3d.core.Tensor.from_numpy(rays)
 
 
-def _cast_primary(scene, cc: _CameraCache, mesh: SceneMesh, fn: np.ndarray, W_: int, H_: int):
+def _cast_primary(scene, cc: _CameraCache, mesh: SceneMesh, fn: np.ndarray, W_: int, H_: int, step: int = 1):
     """First hits of every pixel's ray: (t (H*W,) float32, triangle (H*W,) int64 (-1 = sky),
     barycentric uv (H*W,2) float32, valid where a ray was actually cast).
 
@@ -276,7 +278,7 @@ def _cast_primary(scene, cc: _CameraCache, mesh: SceneMesh, fn: np.ndarray, W_: 
     exactly. About 40% of the rays for the same picture."""
     import open3d as o3d
 
-    coarse_full, (Hc, Wc), nb, _, ctensor = _coarse_index(W_, H_)
+    coarse_full, (Hc, Wc), nb, _, ctensor = _coarse_index(W_, H_, step)
     ans = scene.cast_rays(ctensor, nthreads=1)
     ct = ans["t_hit"].numpy()
     cprim = ans["primitive_ids"].numpy().astype(np.int64)
@@ -360,23 +362,30 @@ def render(
     size: tuple[int, int] = IMAGE_SIZE,
     shadows: bool = True,
     timings: dict | None = None,
+    step: int = 1,
 ) -> Rendered:
     """Render image_2 of a frame.
 
     scene: an `open3d.t.geometry.RaycastingScene` holding the mesh in the velodyne frame.
     road, light: the layout's; seed: texture / noise seed of the frame. timings: filled with the
-    CPU seconds of each step when given.
+    CPU seconds of each step when given. step: 1 casts and shades every pixel; 2 casts and shades
+    the centres of 2x2 blocks (a quarter of the work) and upsamples the radiance bilinearly (the
+    instance and depth maps by nearest neighbour) before the full-resolution sensor noise, which
+    stands in for the 3x3 blur of step 1. The result is always `size`.
     """
     import time
 
     import cv2
     import open3d as o3d
 
+    if step not in (1, 2):
+        raise ValueError(f"render step must be 1 or 2, got {step}")
     tic = time.process_time()
-    W_, H_ = size
-    cc = _camera_cache(W_, H_)
+    W_out, H_out = size
+    W_, H_ = -(-W_out // step), -(-H_out // step)
+    cc = _camera_cache(W_, H_, step)
     fn, vn = _normals(mesh)
-    t, tri_all, uv_all = _cast_primary(scene, cc, mesh, fn, W_, H_)
+    t, tri_all, uv_all = _cast_primary(scene, cc, mesh, fn, W_, H_, step)
     hit = tri_all >= 0
     idx = np.nonzero(hit)[0]
     tri = tri_all[idx]
@@ -407,10 +416,10 @@ def render(
     shadow = np.ones(len(idx), dtype=np.float32)
     if shadows and not light.overcast:
         # shadow rays on every other pixel and row, bilinearly spread: a soft penumbra for a quarter
-        # of the rays
-        full = np.zeros(H_ * W_, dtype=np.float32)
+        # of the rays (step 2: every grid pixel, i.e. the same rays per image pixel area)
+        ss = 2 if step == 1 else 1
         sub = np.zeros((H_ * W_,), dtype=bool)
-        sub.reshape(H_, W_)[::2, ::2] = True
+        sub.reshape(H_, W_)[::ss, ::ss] = True
         pick = sub[idx] & (ndl > 0)
         li = np.nonzero(pick)[0]
         if len(li):
@@ -424,10 +433,10 @@ def render(
             ).numpy()
             lit_full = np.zeros(H_ * W_, dtype=np.float32)
             lit_full[idx[li]] = (~occl.astype(bool)).astype(np.float32)
-            small = lit_full.reshape(H_, W_)[::2, ::2]
+            small = lit_full.reshape(H_, W_)[::ss, ::ss]
             wsum = np.zeros(H_ * W_, dtype=np.float32)
             wsum[idx[sub[idx]]] = 1.0  # pixels that could cast
-            ws = wsum.reshape(H_, W_)[::2, ::2]
+            ws = wsum.reshape(H_, W_)[::ss, ::ss]
             up = cv2.resize(small, (W_, H_), interpolation=cv2.INTER_LINEAR)
             upw = cv2.resize(ws, (W_, H_), interpolation=cv2.INTER_LINEAR)
             full = (up / np.maximum(upw, 1e-3)).ravel()
@@ -476,15 +485,21 @@ def render(
     img *= tint
     q = np.clip(img * 1024.0, 0, 4095).astype(np.int32)
     img = _LUT[q]
-    img = cv2.GaussianBlur(img, (3, 3), 0.6)
+    if step == 1:
+        img = cv2.GaussianBlur(img, (3, 3), 0.6)
+    else:
+        up = cv2.resize(img, (W_ * step, H_ * step), interpolation=cv2.INTER_LINEAR)
+        img = np.ascontiguousarray(up[:H_out, :W_out])
     oy, ox = rng.integers(0, 32, 2)
-    img += cc.noise[oy : oy + H_, ox : ox + W_] * 0.012
+    img += _noise_tile(W_out, H_out)[oy : oy + H_out, ox : ox + W_out] * 0.012
     image = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
     inst = np.zeros(H_ * W_, dtype=np.int32)
     inst[idx] = mesh.instance[tri]
     depth = np.full(H_ * W_, np.inf, dtype=np.float32)
     depth[idx] = th
+    inst = _nearest_up(inst.reshape(H_, W_), step, H_out, W_out)
+    depth = _nearest_up(depth.reshape(H_, W_), step, H_out, W_out)
     if timings is not None:
         t_end = time.process_time()
         timings.update(
@@ -494,4 +509,18 @@ def render(
             cam_shade=t_shade - t_sh,
             cam_post=t_end - t_shade,
         )
-    return Rendered(image, inst.reshape(H_, W_), depth.reshape(H_, W_))
+    return Rendered(image, inst, depth)
+
+
+def _nearest_up(a: np.ndarray, step: int, H: int, W: int) -> np.ndarray:
+    """(h,w) map repeated step x step and cropped to (H,W)."""
+    if step == 1:
+        return a
+    return np.ascontiguousarray(np.repeat(np.repeat(a, step, 0), step, 1)[:H, :W])
+
+
+@lru_cache(maxsize=2)
+def _noise_tile(width: int, height: int) -> np.ndarray:
+    """(height+32, width+32, 3) float32 unit Gaussian sensor noise, fixed (a random window of it
+    is used per frame)."""
+    return np.random.default_rng(12345).normal(0, 1.0, (height + 32, width + 32, 3)).astype(np.float32)

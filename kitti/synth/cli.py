@@ -24,6 +24,14 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
         "--overwrite", action="store_true", help="write into OUT even when it already holds frames"
     )
     parser.add_argument("--no-shadows", action="store_true", help="skip the camera's shadow rays")
+    parser.add_argument(
+        "--camera-step",
+        type=int,
+        choices=(1, 2),
+        default=1,
+        help="1: cast and shade every camera pixel (default); 2: shade 2x2 blocks and upsample "
+        "(~1.8x faster frames, softer edges; labels and LiDAR unchanged)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -38,7 +46,7 @@ def run_synth(args: argparse.Namespace) -> int:
     existing = out / "training" / "velodyne"
     if existing.is_dir() and any(existing.iterdir()) and not args.overwrite:
         raise FileExistsError(f"{out}: already holds frames (use --overwrite to write into it)")
-    cfg = SynthConfig(shadows=not args.no_shadows)
+    cfg = SynthConfig(shadows=not args.no_shadows, camera_step=args.camera_step)
     t0 = time.perf_counter()
     types: collections.Counter[str] = collections.Counter()
     n_dc = 0

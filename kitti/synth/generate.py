@@ -36,6 +36,7 @@ class SynthConfig:
     mean_candidates: float = 5.6
     mean_context: float = 8.0
     shadows: bool = True
+    camera_step: int = 1
     lidar: LidarConfig = LidarConfig()
     rules: LabelRules = LabelRules()
 
@@ -92,6 +93,7 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
         IMAGE_SIZE,
         shadows=cfg.shadows,
         timings=timings,
+        step=cfg.camera_step,
     )
     t3 = time.process_time()
     labels, stats = derive_labels(placed, mesh, fr, rendered.instance, points, cfg.rules)

@@ -187,6 +187,33 @@ def test_same_frames_whatever_the_workers(synth_root: Path, tmp_path: Path) -> N
         ).read_text()
 
 
+def test_camera_step_2_renders_the_same_frame() -> None:
+    """The fast camera (2x2 blocks, upsampled) changes the picture only: same LiDAR, same 2D/3D
+    boxes, a full-size image close to the full-resolution render, and the same objects visible."""
+    from kitti.synth.generate import SynthConfig, generate_frame
+
+    a = generate_frame(5, 2)
+    b = generate_frame(5, 2, SynthConfig(camera_step=2))
+    assert b.image.shape == a.image.shape == (375, 1242, 3)
+    assert b.instance.shape == a.instance.shape
+    np.testing.assert_array_equal(a.points, b.points)
+    np.testing.assert_array_equal(a.labels.box2d, b.labels.box2d)
+    np.testing.assert_array_equal(a.labels.type, b.labels.type)
+    diff = np.abs(a.image.astype(np.int16) - b.image.astype(np.int16))
+    assert diff.mean() < 6.0, diff.mean()
+    # the instance masks agree away from edges (a block's centre ray sees what its pixels see)
+    assert (a.instance == b.instance).mean() > 0.97
+    ids = set(np.unique(a.instance)) - {0}
+    assert ids and ids == set(np.unique(b.instance)) - {0}
+
+
+def test_camera_step_must_be_1_or_2() -> None:
+    from kitti.synth.generate import SynthConfig, generate_frame
+
+    with pytest.raises(ValueError, match="step must be 1 or 2"):
+        generate_frame(5, 2, SynthConfig(camera_step=3))
+
+
 def test_different_seeds_differ() -> None:
     from kitti.synth import sample_layout
     from kitti.synth.generate import frame_rng
