@@ -30,7 +30,8 @@ def configure_synth(parser: argparse.ArgumentParser) -> None:
         choices=(1, 2),
         default=1,
         help="1: cast and shade every camera pixel (default); 2: shade 2x2 blocks and upsample "
-        "(~1.8x faster frames, softer edges; labels and LiDAR unchanged)",
+        "(~1.7x faster frames, softer edges; same LiDAR and boxes, occlusion levels can differ "
+        "at the margins)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
