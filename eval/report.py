@@ -6,6 +6,8 @@ What is made, and when it is skipped (with a note in the report instead of an er
 - Fig. 3 learning curves (accuracy, MSE of t vs labelled samples) of every strategy, with the fully trained
   network as a dashed line; plus per-class accuracy curves (not in the paper, same data).
 - Table I (needs ``full/metrics.json``), by the mean curve and per repeat, CSV + Markdown.
+- Strategies against the Baseline step by step (not in the paper): the share of query steps at which a
+  strategy's mean accuracy is >= the Baseline's (MSE <=), the measure of the project's quality targets.
 - Fig. 4 calibration (Softmax / MC-dropout / Ensemble + Entropy runs), the calibration error and ECE.
 - Fig. 5 class distribution of the queries of Ensemble + Entropy vs Baseline.
 - Fig. 6 sparsification error curve (Ensemble + Entropy) and error sums.
@@ -217,6 +219,28 @@ def _table_one_section(run: Run, out: Path, opt: ReportOptions) -> Section:
     )
     if t1.baseline is None:
         sec.text.append(f"No {display_name(opt.baseline)} ledger: savings are not computed.")
+    return sec
+
+
+def _versus_baseline_section(run: Run, out: Path, opt: ReportOptions) -> Section:
+    sec = Section("Strategies against the Baseline, step by step (not a table of the paper)")
+    rows = tables.versus_baseline(
+        learning_curves(run, "accuracy"), learning_curves(run, "mse"), baseline=opt.baseline
+    )
+    if not rows:
+        sec.text.append(f"Skipped: no {display_name(opt.baseline)} ledger with a finished step.")
+        return sec
+    md = tables.rows_markdown(rows, floatfmt=".3f")
+    sec.files += [
+        _write(out / "versus_baseline.md", md),
+        _write(out / "versus_baseline.csv", tables.to_csv(rows)),
+    ]
+    sec.tables.append(("Mean curves compared with the Baseline's at the same query step", md))
+    sec.text.append(
+        "Query steps 1.. that every repeat of both strategies finished (step 0 is the shared initial set). "
+        "Accuracy: share of steps where the strategy's mean is >= the Baseline's, and the mean difference; "
+        "MSE of t: share of steps where it is <=, and the mean relative difference (negative = lower)."
+    )
     return sec
 
 
@@ -596,6 +620,7 @@ def build_report(
             )
         )
     sections.append(_table_one_section(run, out, opt))
+    sections.append(_versus_baseline_section(run, out, opt))
     sections.append(_per_class_section(run, out, opt.dpi))
     sections.append(_calibration_section(run, out, opt))
     sections.append(_class_section(run, out, opt))
@@ -616,7 +641,9 @@ def build_report(
         if second is not run:
             t1 = _table_one_section(second, out / "pretrained", opt)
             t1.title = "Table I of the second setting"
-            sections += [sec, t1]
+            vb = _versus_baseline_section(second, out / "pretrained", opt)
+            vb.title = "Second setting: strategies against the Baseline, step by step"
+            sections += [sec, t1, vb]
         else:
             sections.append(sec)
     else:

@@ -346,6 +346,48 @@ def rows_markdown(rows: list[dict[str, object]], floatfmt: str = ".4g") -> str:
     return "\n".join(out) + "\n"
 
 
+# ---------------------------------------------------------------- strategies against the Baseline
+
+
+def versus_baseline(
+    acc: dict[str, Curve], mse: dict[str, Curve], baseline: str = "random"
+) -> list[dict[str, object]]:
+    """How often each strategy's mean curve is at least as good as the Baseline's, step by step.
+
+    Compared: the query steps >= 1 that every repeat of both the strategy and the Baseline finished
+    (step 0 is the shared initial labelled set, before any query). Per strategy: the number of steps,
+    the share with mean accuracy >= the Baseline's and the mean difference in accuracy points, and the
+    share with mean MSE of t <= the Baseline's and the mean relative MSE difference. Returns [] when
+    the Baseline has no curve."""
+    if baseline not in acc:
+        return []
+    rows: list[dict[str, object]] = []
+
+    def common(a: Curve, b: Curve) -> tuple[np.ndarray, np.ndarray]:
+        ja = {int(s): j for j, s in enumerate(a.steps) if a.complete[j] and s >= 1}
+        jb = {int(s): j for j, s in enumerate(b.steps) if b.complete[j] and s >= 1}
+        both = sorted(set(ja) & set(jb))
+        return a.mean[[ja[s] for s in both]], b.mean[[jb[s] for s in both]]
+
+    for name, c in acc.items():
+        if name == baseline:
+            continue
+        a, b = common(c, acc[baseline])
+        row: dict[str, object] = {
+            "strategy": display_name(name),
+            "steps compared": int(a.size),
+            "accuracy >= Baseline (share of steps)": float(np.mean(a >= b)) if a.size else float("nan"),
+            "mean accuracy difference (points)": float(np.mean(a - b)) if a.size else float("nan"),
+        }
+        if name in mse and baseline in mse:
+            m, mb = common(mse[name], mse[baseline])
+            ok = m.size > 0
+            row["MSE <= Baseline (share of steps)"] = float(np.mean(m <= mb)) if ok else float("nan")
+            row["mean relative MSE difference"] = float(np.mean((m - mb) / mb)) if ok else float("nan")
+        rows.append(row)
+    return rows
+
+
 # ---------------------------------------------------------------- Table II: proposal recall
 
 

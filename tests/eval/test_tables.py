@@ -177,3 +177,33 @@ def test_table_two_from_recall_json() -> None:
     assert rows[1] == {"": "Ground-truth objects", "Small Vehicle": 10, "Human": 5}
     with pytest.raises(ValueError, match="classes"):
         tables.table_two_rows({"iou": 0.5})
+
+
+def test_versus_baseline_counts_steps_by_hand() -> None:
+    from eval.curves import Curve
+
+    steps = np.arange(5)
+    n = 100.0 + 60 * steps
+
+    def curve(name: str, metric: str, values: list[list[float]]) -> Curve:
+        return Curve(name, metric, steps, n, np.array(values, dtype=float), tuple(range(len(values))))
+
+    base_acc = curve("random", "accuracy", [[0.5, 0.6, 0.7, 0.8, 0.9], [0.5, 0.6, 0.7, 0.8, 0.9]])
+    # means 0.5, 0.65, 0.7, 0.75, nan-free; step 0 is never compared; step 4: one repeat missing
+    s_acc = curve("ensemble-entropy", "accuracy", [[0.5, 0.7, 0.7, 0.7, 0.95], [0.5, 0.6, 0.7, 0.8, np.nan]])
+    base_mse = curve("random", "mse", [[0.1, 0.08, 0.06, 0.05, 0.04]] * 2)
+    s_mse = curve("ensemble-entropy", "mse", [[0.1, 0.04, 0.06, 0.10, 0.02], [0.1, 0.04, 0.06, 0.10, np.nan]])
+    rows = tables.versus_baseline(
+        {"random": base_acc, "ensemble-entropy": s_acc}, {"random": base_mse, "ensemble-entropy": s_mse}
+    )
+    assert len(rows) == 1
+    r = rows[0]
+    assert r["strategy"] == "Ensemble + Entropy"
+    assert r["steps compared"] == 3  # steps 1, 2, 3 (0: shared start; 4: a repeat is missing)
+    # accuracy means 0.65 / 0.70 / 0.75 against 0.6 / 0.7 / 0.8: >= at steps 1 and 2
+    assert r["accuracy >= Baseline (share of steps)"] == pytest.approx(2 / 3)
+    assert r["mean accuracy difference (points)"] == pytest.approx((0.05 + 0.0 - 0.05) / 3)
+    # MSE 0.04 / 0.06 / 0.10 against 0.08 / 0.06 / 0.05: <= at steps 1 and 2
+    assert r["MSE <= Baseline (share of steps)"] == pytest.approx(2 / 3)
+    assert r["mean relative MSE difference"] == pytest.approx((-0.5 + 0.0 + 1.0) / 3)
+    assert tables.versus_baseline({"ensemble-entropy": s_acc}, {}) == []
