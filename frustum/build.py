@@ -119,7 +119,12 @@ def frame_samples(
     counts["samples"] += len(idx)
     counts["empty"] += int(info["empty"][idx].sum())
 
-    gt = np.where(a.gt_index >= 0, front[np.maximum(a.gt_index, 0)], -1)[idx]
+    # the matched object's row in `labels` (-1: none); `front` may be empty (a frame whose labelled
+    # objects are all behind the camera, or none at all, still gives Background proposals)
+    gt_all = np.full(len(a.gt_index), -1, dtype=np.int64)
+    matched = a.gt_index >= 0
+    gt_all[matched] = front[a.gt_index[matched]]
+    gt = gt_all[idx]
     lab = a.labels[idx]
     for i, c in enumerate(class_names):
         counts[f"class:{c}"] += int((lab == i).sum())

@@ -222,3 +222,29 @@ def test_config_from_yaml_set_and_flags(tmp_path: Path) -> None:
         build_config(parser.parse_args(["d", "--config", str(cfg_file)]))
     assert resolve_role("auto", "test") == "test" and resolve_role("auto", "/x/al_test.txt") == "test"
     assert resolve_role("auto", "train") == "pool" and resolve_role("test", "train") == "test"
+
+
+@pytest.mark.parametrize("setting", ["perfect", "pretrained"])
+def test_frame_without_objects_in_front(toy, setting: str) -> None:
+    """A frame whose labelled objects are all behind the camera (or that has none) still extracts:
+    detector proposals there are Background (second setting) or unmatched (first)."""
+    pts = [toy.velo_at(150.5 + i, 100.5, 20.0) for i in range(5)]
+    props = Boxes2D([[100.0, 50.0, 190.0, 140.0], [102.0, 52.0, 180.0, 130.0]], [0.9, 0.6], [0, 1])
+    behind = toy.labels([[250.0, 50.0, 300.0, 140.0]], ["Car"], [[1.0, 1.0, -8.0]])
+    none = toy.labels([], [], np.zeros((0, 3)))
+    cfg = ExtractConfig(setting=setting)
+    for labels in (behind, none):
+        fs = frame_samples(toy.frame(pts, labels), props, "test", cfg, "pool")
+        if setting == "pretrained":
+            assert fs.counts["samples"] == 2
+            assert (fs.table["gt_index"] == -1).all() and np.isnan(fs.table["distance"]).all()
+            assert set(fs.labels.tolist()) == {cfg_background_index(cfg)}
+        else:
+            assert fs.counts["samples"] == 0 and fs.counts["unmatched"] == 2
+
+
+def cfg_background_index(cfg: ExtractConfig) -> int:
+    from frustum.build import class_setup
+
+    names, background = class_setup(cfg.setting)
+    return list(names).index(background)
