@@ -107,6 +107,15 @@ def _grid(args: argparse.Namespace) -> int:
     if info["annotator"] == "file":
         print(f"{run_dir}: prepared for a person; next: frustal active query {run_dir} --export DIR")
         return 0
+    if info["setting"] == "pretrained" and info.get("data") and not (run_dir / "recall.json").is_file():
+        # Table II of the report: the detector's recall on the test split (one more detector pass)
+        from active.runner import write_proposal_recall
+
+        p = write_proposal_recall(
+            run_dir, info["data"], cfg.data.pretrained_source, cfg.data.test_split, progress=not args.quiet
+        )
+        if not args.quiet:
+            print(f"proposal recall (Table II) -> {p}")
     results = run_grid(
         run_dir,
         cfg,

@@ -312,6 +312,23 @@ def _finished_steps(run_dir: Path, job: tuple[str, int]) -> int:
         return 0
 
 
+def write_proposal_recall(
+    run_dir: str | Path,
+    data: str | Path,
+    source: str,
+    split: str,
+    iou: float = 0.5,
+    progress: bool = True,
+) -> Path:
+    """Write ``RUN/recall.json``: the recall of the proposal stage (the paper's Table II) of ``source`` on
+    the labelled ``split`` of ``data`` (what `frustal recall --json` writes; `frustal report` reads it)."""
+    from proposals.recall import source_recall
+
+    out = Path(run_dir) / "recall.json"
+    write_json(out, source_recall(data, source, split, iou=iou, progress=progress))
+    return out
+
+
 def run_grid(
     run_dir: str | Path,
     cfg: ActiveConfig,

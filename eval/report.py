@@ -451,7 +451,10 @@ def _per_class_section(run: Run, out: Path, dpi: int = plots.DPI) -> Section:
 def _recall_section(recall: dict[str, Any] | None, out: Path, where: str) -> Section:
     sec = Section("Table II: recall of the proposal stage")
     if recall is None:
-        sec.text.append(f"Skipped: no recall.json in {where} (write it with `frustal recall --json`).")
+        sec.text.append(
+            f"Skipped: no recall.json in {where} (a pretrained-setting run writes it; "
+            "or `frustal recall --json`)."
+        )
         return sec
     try:
         rows = tables.table_two_rows(recall)

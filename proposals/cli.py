@@ -64,22 +64,11 @@ def configure_recall(parser: argparse.ArgumentParser) -> None:
 
 def run_recall(args: argparse.Namespace) -> int:
     """Print the Table II recall table of a source on a labelled split."""
-    import kitti
-    import proposals
-    from proposals.recall import RecallAccumulator, format_table
+    from proposals.recall import format_table, source_recall
 
     if not 0.0 < args.iou <= 1.0:
         raise ValueError(f"--iou must be in (0, 1], got {args.iou}")
-    ds = kitti.KittiDataset(args.data)
-    ids = ds.ids(args.split)
-    source = proposals.get_source(args.proposals)
-    acc = RecallAccumulator(iou=args.iou)
-    for fid in _progress(ids, len(ids), "recall"):
-        frame = ds.frame(fid)
-        if frame.labels is None:
-            raise ValueError(f"frame {fid}: recall needs labels, and {ds.path('label_2', fid)} is missing")
-        acc.add(frame.labels, source.propose(frame))
-    result = acc.result(source=args.proposals, split=str(args.split))
+    result = source_recall(args.data, args.proposals, args.split, iou=args.iou)
     print(format_table(result))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

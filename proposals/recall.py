@@ -125,6 +125,30 @@ def evaluate_recall(
     return acc.result(source, split)
 
 
+def source_recall(data, source: str, split, iou: float = 0.5, progress: bool = True) -> dict:
+    """Recall document (`RecallAccumulator.result`) of the proposal source spec ``source`` (e.g.
+    ``pretrained``) on the labelled ``split`` of the KITTI-layout dataset root ``data``: what
+    ``frustal recall --json`` writes. A frame without labels is a ValueError naming its label file."""
+    import sys
+
+    from tqdm import tqdm
+
+    import proposals
+    from kitti import KittiDataset
+
+    ds = KittiDataset(data)
+    ids = ds.ids(split)
+    src = proposals.get_source(source)
+    acc = RecallAccumulator(iou=iou)
+    bar = tqdm(ids, desc="recall", unit="frame", disable=not (progress and sys.stderr.isatty()), leave=False)
+    for fid in bar:
+        frame = ds.frame(fid)
+        if frame.labels is None:
+            raise ValueError(f"frame {fid}: recall needs labels, and {ds.path('label_2', fid)} is missing")
+        acc.add(frame.labels, src.propose(frame))
+    return acc.result(source=source, split=str(split))
+
+
 def _f(x: float | None, digits: int = 3) -> str:
     return "-" if x is None else f"{x:.{digits}f}"
 
