@@ -189,7 +189,7 @@ def test_versus_baseline_counts_steps_by_hand() -> None:
         return Curve(name, metric, steps, n, np.array(values, dtype=float), tuple(range(len(values))))
 
     base_acc = curve("random", "accuracy", [[0.5, 0.6, 0.7, 0.8, 0.9], [0.5, 0.6, 0.7, 0.8, 0.9]])
-    # means 0.5, 0.65, 0.7, 0.75, nan-free; step 0 is never compared; step 4: one repeat missing
+    # the strategy's step 0 is never compared, and its step 4 lacks a repeat (so it is left out too)
     s_acc = curve("ensemble-entropy", "accuracy", [[0.5, 0.7, 0.7, 0.7, 0.95], [0.5, 0.6, 0.7, 0.8, np.nan]])
     base_mse = curve("random", "mse", [[0.1, 0.08, 0.06, 0.05, 0.04]] * 2)
     s_mse = curve("ensemble-entropy", "mse", [[0.1, 0.04, 0.06, 0.10, 0.02], [0.1, 0.04, 0.06, 0.10, np.nan]])
