@@ -8,17 +8,19 @@
 #   pooling after conv 1, 32 kernels                   ~1.1-3.0 ms
 #   pooling after conv 1, 16 kernels (below)           ~0.7 ms
 # A grid step trains 42 networks (random, softmax, 2 x MC: 1 each; 2 x ensemble: 5 each; x 3 repeats).
-# Epochs: a 300-sample labelled set needs ~30 epochs (~300 optimiser steps) before the network leaves the
-# "always Small Vehicle" plateau (16 epochs: test accuracy 0.767 = the majority share; 33 epochs: 0.903;
-# the full 1600-sample pool: 0.912), hence epochs 30, min_epochs 25 (early stopping on the plateau
-# otherwise ends a third of the trainings there: a 6-step run showed 5 s trainings stuck at 0.767 next
-# to 25 s ones at 0.87-0.90), patience 5, min_updates 300.
+# Training recipe (session 3): He initialisation, the box output started at the mean target, AdamW with a
+# cosine learning rate, 20 epochs, no early stopping (the last epoch's weights), box weight 30. With
+# torch's default initialisation a 100-sample labelled set sat on the uniform-prediction plateau for
+# hundreds of updates (step-0 test accuracy 0.02-0.03 in 3 of 3 seeds after 200 updates, the earlier
+# quick grid's random r2 0.03), which is why the old recipe needed 30 epochs and min_updates 300; the
+# new one gives 0.63-0.72 after 200 updates on the same set. A 3-strategy, 1-repeat trial of this recipe
+# on the earlier grid's stores: reference 0.943, random 0.921 at 1000 labels, MC-dropout + Entropy 0.926
+# at 640, ~15 s a training.
 # With n0 = 20/class (<= 100), k = 60 and K = 15 a network sees sum_j (n0 + j k) = 16 * 100 + 60 * 120 =
-# 8800 labelled samples over the run, x ~30 epochs = ~264k sample-epochs = ~185 core-s; x 42 = ~7800
-# core-s, + pool scoring (MC: trunk once, ~0.3 ms a sample; ensembles: 5 passes) and test passes per
-# step, the full reference and start-up: ~9000 core-s of the 10800. The second setting (3 classes:
-# n0 <= 60; 18 networks a step) ~3300 core-s of 3600. NOT yet verified end to end: the first
-# measurement (below, the report) ran on a 300-frame set while the machine was shared by six jobs.
+# 8800 labelled samples over the run, x 20 epochs (more for the small early sets: min_updates 200) =
+# ~200k sample-epochs; measured ~15 core-s a training on the quiet machine, so ~16 x 14 trainings x 15 s
+# = ~3400 core-s a repeat, x 3 = ~10000 of the 10800 with pool scoring. The session-2 grid (old recipe,
+# 30 epochs) took 9921 core-s; the second setting's took 4234 (budget 3600).
 #
 # Scale chosen and why:
 # - S=32 maps (paper 100): the synthetic objects' silhouettes survive at 32 px; cost falls ~10x.
@@ -39,9 +41,10 @@ data:
   test_max: 1500
 extract:
   frustum: {size: 32, context: 2}
-net: {channels: 16, n_conv: 4, pool: max, pool_out: 8, pool_after: 1, fc: 256, n_fc: 3, dropout: 0.5}
-train: {epochs: 30, min_epochs: 25, batch_size: 32, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0,
-        patience: 5, val_max: 400}
+net: {channels: 16, n_conv: 4, pool: max, pool_out: 8, pool_after: 1, fc: 256, n_fc: 3, dropout: 0.5,
+      init: kaiming}
+train: {epochs: 20, min_epochs: 1, batch_size: 32, lr: 0.001, weight_decay: 0.0001, box_weight: 30.0,
+        patience: 0, val_max: 400, optimizer: adamw, lr_schedule: cosine, box_bias_init: true}
 loop:
   initial_per_class: 20
   query_size: 60
@@ -49,6 +52,6 @@ loop:
   mc_samples: 20
   ensemble_members: 5
   ensemble_strategy: sequential
-  min_updates: 300
+  min_updates: 200
   max_epochs: 60
 workers: 2

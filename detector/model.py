@@ -46,6 +46,7 @@ from torch import nn
 from torch.nn import functional as F
 
 POOL_KINDS = ("max", "avg")
+INITS = ("torch", "kaiming")
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,8 @@ class NetConfig:
     (1..n_conv) the pooling follows. fc: hidden units per FC layer. n_fc: FC layers (>= 1; the first is
     in the trunk). dropout: rate of the n_fc dropout layers of the head. box_outputs: 4 = (w, l, h, d).
     box_dropout: whether the box output also passes the dropout layers (see the module docstring).
+    init: "torch" (torch's default layer initialisation) or "kaiming" (He-normal for the ReLU layers,
+    zero biases, N(0, 0.01) for the two outputs; see `FrustumNet._kaiming_init`).
     """
 
     size: int = 100
@@ -73,6 +76,7 @@ class NetConfig:
     dropout: float = 0.5
     box_outputs: int = 4
     box_dropout: bool = False
+    init: str = "torch"
 
     def __post_init__(self) -> None:
         if self.pool not in POOL_KINDS:
@@ -83,6 +87,8 @@ class NetConfig:
             raise ValueError(f"NetConfig.size {self.size} is smaller than pool_out {self.pool_out}")
         if self.n_fc < 1 or self.num_classes < 1 or self.n_conv < 1:
             raise ValueError(f"NetConfig: n_fc, num_classes and n_conv must be >= 1 ({self})")
+        if self.init not in INITS:
+            raise ValueError(f"NetConfig.init: {self.init!r} not in {INITS}")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"NetConfig.dropout: {self.dropout} not in [0, 1)")
 
@@ -114,6 +120,22 @@ class FrustumNet(nn.Module):
         self.cls_out = nn.Linear(cfg.fc, cfg.num_classes)
         self.box_out = nn.Linear(cfg.fc, cfg.box_outputs)
         self.p = cfg.dropout
+        if cfg.init == "kaiming":
+            self._kaiming_init()
+
+    def _kaiming_init(self) -> None:
+        # torch's default (uniform, bound 1/sqrt(fan_in)) shrinks the activations' scale by ~sqrt(6) per
+        # ReLU layer: after 4 convs + 3 FC the outputs and gradients are tiny and a small labelled set
+        # sits for hundreds of updates on the uniform-prediction plateau. He init keeps the scale.
+        hidden = [*self.convs, self.fc1, *self.fcs]
+        for layer in hidden:
+            nn.init.kaiming_normal_(layer.weight, nonlinearity="relu")
+            nn.init.zeros_(layer.bias)
+        # Small outputs: the first class scores are near uniform and the box near its bias (set to the mean
+        # target by training), so neither loss starts with a large transient through the shared layers.
+        for layer in (self.cls_out, self.box_out):
+            nn.init.normal_(layer.weight, std=0.01)
+            nn.init.zeros_(layer.bias)
 
     def _pool(self, x: torch.Tensor) -> torch.Tensor:
         g = self.cfg.pool_out

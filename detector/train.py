@@ -44,6 +44,10 @@ class SampleData(Protocol):
     background: int | None
 
 
+OPTIMIZERS = ("adam", "adamw")
+LR_SCHEDULES = ("constant", "cosine")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Hyper-parameters of one training run.
@@ -56,6 +60,9 @@ class TrainConfig:
     eval_batch_size: batch size of the validation passes. val_max: at most this many validation samples
     (a fixed, seed-independent prefix of a deterministic permutation; 0 = all). class_weighting: "none"
     or "inverse" (cross-entropy weighted by inverse class frequency of the training set).
+    optimizer: "adam" (L2 decay added to the gradient, as torch's Adam does) or "adamw" (decoupled decay).
+    lr_schedule: "constant" or "cosine" (per optimiser step from `lr` down to 0 at the last epoch).
+    box_bias_init: start the box output's bias at the training objects' mean t (fresh networks only).
     """
 
     epochs: int = 30
@@ -70,12 +77,20 @@ class TrainConfig:
     eval_batch_size: int = 512
     val_max: int = 0
     class_weighting: str = "none"
+    optimizer: str = "adam"
+    lr_schedule: str = "constant"
+    box_bias_init: bool = False
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"TrainConfig: epochs and batch_size must be >= 1 ({self})")
         if self.class_weighting not in ("none", "inverse"):
             raise ValueError(f"TrainConfig.class_weighting: {self.class_weighting!r} not in none, inverse")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"TrainConfig.optimizer: {self.optimizer!r} not in {', '.join(OPTIMIZERS)}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            known = ", ".join(LR_SCHEDULES)
+            raise ValueError(f"TrainConfig.lr_schedule: {self.lr_schedule!r} not in {known}")
 
 
 @dataclass
@@ -190,8 +205,8 @@ def train_network(
     """Train one `FrustumNet` on `train`, early-stopping on `val` (if given).
 
     Returns the model (eval mode, best validation epoch's weights; the last epoch's without `val`) and a
-    history dict: ``train_loss``, ``val_loss``, ``val_accuracy``, ``val_mse`` (per epoch), ``best_epoch``,
-    ``epochs_run``, ``seconds``, ``n_train``, ``seed``, ``config``.
+    history dict: ``train_loss``, ``val_loss``, ``val_accuracy``, ``val_mse``, ``lr`` (per epoch),
+    ``best_epoch``, ``epochs_run``, ``seconds``, ``n_train``, ``seed``, ``config``.
     """
     t0 = time.perf_counter()
     old_threads = torch.get_num_threads()
@@ -216,19 +231,30 @@ def train_network(
         model = FrustumNet(net_cfg)
         if init_state is not None:
             model.load_state_dict(init_state)
+        elif train_cfg.box_bias_init:
+            # Start the box output at the mean target of the objects: otherwise the first updates are spent
+            # on the box MSE's large initial transient (t ~0.3-0.5 against outputs ~0), which drags the
+            # shared layers away from the class scores on a small labelled set.
+            obj = object_mask(tr.labels, tr.background)
+            if bool(obj.any()):
+                with torch.no_grad():
+                    model.box_out.bias.copy_(tr.targets[obj].mean(0))
         cl = train_cfg.channels_last
         if cl:
             model = model.to(memory_format=torch.channels_last)
-        opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
+        opt_cls = torch.optim.AdamW if train_cfg.optimizer == "adamw" else torch.optim.Adam
+        opt = opt_cls(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
         cw = _class_weights(tr.labels, net_cfg.num_classes, train_cfg.class_weighting)
         gen = torch.Generator().manual_seed(seed + 7919)  # data order, independent of the init draws
-        hist: dict[str, Any] = {"train_loss": [], "val_loss": [], "val_accuracy": [], "val_mse": []}
+        hist: dict[str, Any] = {"train_loss": [], "val_loss": [], "val_accuracy": [], "val_mse": [], "lr": []}
         best = math.inf
         best_state = None
         best_epoch = -1
         bad = 0
         n = len(tr)
         bs = train_cfg.batch_size
+        total_steps = train_cfg.epochs * math.ceil(n / bs)
+        step = 0
         bar = None
         log_lines = progress and not sys.stderr.isatty()  # a log file gets one line per epoch instead
         if progress and not log_lines:
@@ -251,9 +277,16 @@ def train_network(
                 )
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
+                if train_cfg.lr_schedule == "cosine":
+                    # Per step, so a short training (few epochs) still ends at a small rate.
+                    frac = min(step / max(total_steps, 1), 1.0)
+                    for group in opt.param_groups:
+                        group["lr"] = 0.5 * train_cfg.lr * (1.0 + math.cos(math.pi * frac))
+                step += 1
                 opt.step()
                 run += float(loss.detach()) * len(b)
             hist["train_loss"].append(run / n)
+            hist["lr"].append(float(opt.param_groups[0]["lr"]))  # the rate of the epoch's last step
             if va is not None:
                 v = _validate(model, va, train_cfg, cl)
                 hist["val_loss"].append(v["loss"])

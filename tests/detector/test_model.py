@@ -88,3 +88,26 @@ def test_box_output_and_dropout():
     _, p1 = paper(x, mc=True)
     _, p2 = paper(x, mc=True)
     assert not torch.allclose(p1, p2)
+
+
+def test_kaiming_init_keeps_the_activation_scale():
+    # torch's default init shrinks the signal at every ReLU layer; He init keeps it, which is what lets a
+    # small labelled set leave the uniform-prediction plateau quickly (see FrustumNet._kaiming_init).
+    x = torch.rand(64, 2, 32, 32)
+    scales = {}
+    for init in ("torch", "kaiming"):
+        torch.manual_seed(0)
+        net = FrustumNet(NetConfig(size=32, init=init)).eval()
+        f = net.trunk(x)
+        g = f
+        for fc in net.fcs:
+            g = torch.relu(fc(g))
+        scales[init] = float(g.pow(2).mean().sqrt())
+    assert scales["kaiming"] > 10 * scales["torch"], scales
+    torch.manual_seed(0)
+    net = FrustumNet(NetConfig(size=32, init="kaiming")).eval()
+    logits, box = net(x)
+    # near-uniform first class scores, a box near its (zero) bias
+    assert float(logits.abs().max()) < 0.5 and float(box.abs().max()) < 0.5
+    with pytest.raises(ValueError, match="init"):
+        NetConfig(init="xavier")

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pytest
 import torch
 
 from detector.infer import predict
@@ -106,3 +109,44 @@ def test_ensemble_processes_match_sequential(tiny):
         assert all(torch.allclose(sa[k], sb[k]) for k in sa)
     sa, sb = seq[0].state_dict(), seq[1].state_dict()
     assert not all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_cosine_schedule_decays_to_zero_and_constant_does_not(tiny):
+    maps, labels, targets = tiny.make(40)
+    data = tiny.Data(maps, labels, targets)
+    cfg = NetConfig(size=tiny.size)
+    _, hc = train_network(data, None, cfg, TrainConfig(epochs=5, batch_size=8, lr_schedule="cosine"), seed=0)
+    _, hk = train_network(data, None, cfg, TrainConfig(epochs=5, batch_size=8), seed=0)
+    assert all(a > b for a, b in zip(hc["lr"], hc["lr"][1:])), hc["lr"]
+    assert hc["lr"][-1] < 0.05 * 1e-3 and hc["lr"][0] > 0.5 * 1e-3
+    assert hk["lr"] == [1e-3] * 5
+
+
+def test_adamw_decouples_weight_decay(tiny):
+    maps, labels, targets = tiny.make(30)
+    data = tiny.Data(maps, labels, targets)
+    cfg = NetConfig(size=tiny.size)
+    tc = TrainConfig(epochs=2, batch_size=8, num_threads=1, weight_decay=0.1)
+    m1, _ = train_network(data, None, cfg, tc, seed=0)
+    m2, _ = train_network(data, None, cfg, dataclasses.replace(tc, optimizer="adamw"), seed=0)
+    s1, s2 = m1.state_dict(), m2.state_dict()
+    assert not all(torch.equal(s1[k], s2[k]) for k in s1)
+
+
+def test_unknown_optimizer_or_schedule_is_a_clear_error():
+    with pytest.raises(ValueError, match="optimizer.*sgd"):
+        TrainConfig(optimizer="sgd")
+    with pytest.raises(ValueError, match="lr_schedule.*step"):
+        TrainConfig(lr_schedule="step")
+
+
+def test_box_bias_init_starts_at_the_mean_target(tiny):
+    maps, labels, targets = tiny.make(40)
+    data = tiny.Data(maps, labels, targets)
+    cfg = NetConfig(size=tiny.size, init="kaiming")
+    # lr 0: the trained network is the initial one, so its box bias is what the start set
+    tc = TrainConfig(epochs=1, batch_size=8, lr=0.0, box_bias_init=True)
+    m, _ = train_network(data, None, cfg, tc, seed=0)
+    assert torch.allclose(m.box_out.bias, torch.from_numpy(targets.mean(0)), atol=1e-6)
+    m0, _ = train_network(data, None, cfg, dataclasses.replace(tc, box_bias_init=False), seed=0)
+    assert float(m0.box_out.bias.abs().max()) == 0.0
