@@ -91,6 +91,26 @@ def points_in_box(points_rect: np.ndarray, hwl: np.ndarray, loc: np.ndarray, ry:
     return (np.abs(xl) <= l / 2) & (np.abs(zl) <= w / 2) & (d[:, 1] <= 0) & (d[:, 1] >= -h)
 
 
+class _PointIndex:
+    """Rect-frame points sorted by x, so a box's candidates are one contiguous slice (searchsorted)
+    instead of a rotation of every point of the frame per object: the exact test then runs on the few
+    points within the box's circumradius in x. Counts are identical to testing all points."""
+
+    def __init__(self, pts_rect: np.ndarray) -> None:
+        order = np.argsort(pts_rect[:, 0], kind="stable")
+        self.pts = pts_rect[order]
+        self.x = self.pts[:, 0]
+
+    def count_in_box(self, hwl: np.ndarray, loc: np.ndarray, ry: float) -> int:
+        _, w, l = hwl
+        r = 0.5 * float(np.hypot(l, w)) + 1e-6  # |x - loc_x| <= circumradius for every point inside
+        a = int(np.searchsorted(self.x, loc[0] - r, side="left"))
+        b = int(np.searchsorted(self.x, loc[0] + r, side="right"))
+        if b <= a:
+            return 0
+        return int(points_in_box(self.pts[a:b], hwl, loc, ry).sum())
+
+
 def derive_labels(
     objects: list[PlacedObject],
     mesh: SceneMesh,
@@ -105,6 +125,7 @@ def derive_labels(
     H, W = instance.shape
     counts = np.bincount(instance.ravel(), minlength=len(objects) + 2)
     pts_rect = transform(calib.T_rect_from_velo, points[:, :3].astype(np.float64))
+    index = _PointIndex(pts_rect)
     rows: list[tuple] = []
     dontcare: list[np.ndarray] = []
     stats = {"in_view": 0, "labelled": 0, "dontcare": 0, "hidden": 0}
@@ -130,7 +151,7 @@ def derive_labels(
         loc = transform(fr.T_rect_from_W, np.array([[ob.x, ob.y, ob.z]]))[0]
         ry = float(wrap_angle(-ob.yaw - np.pi / 2))
         hwl = np.array([ob.h, ob.w, ob.l])
-        n_pts = int(points_in_box(pts_rect, hwl, loc, ry).sum())
+        n_pts = index.count_in_box(hwl, loc, ry)
         occ_levels = rules.occ_levels
         if vis >= occ_levels[0]:
             occ = 0
