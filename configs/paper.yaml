@@ -14,9 +14,13 @@ data:
   test_split: val                      # ... test store from val (6000 samples)
 extract:
   frustum: {size: 100, context: 5}
-net: {channels: 32, n_conv: 4, pool: max, pool_out: 8, pool_after: 4, fc: 256, n_fc: 3, dropout: 0.5}
+# He initialisation and the box output started at the mean target: the paper does not say how it
+# initialises; torch's default left small labelled sets on the uniform-prediction plateau for hundreds of
+# updates (configs/quick.yaml). The optimiser stays the paper's Adam with L2 1e-4 and a constant rate.
+net: {channels: 32, n_conv: 4, pool: max, pool_out: 8, pool_after: 4, fc: 256, n_fc: 3, dropout: 0.5,
+      init: kaiming}
 train: {epochs: 30, batch_size: 64, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0, patience: 4,
-        val_max: 3000}
+        val_max: 3000, box_bias_init: true}
 loop:
   initial_per_class: 200
   query_size: 200

@@ -10,8 +10,10 @@ data:
   test_max: 300
 extract:
   frustum: {size: 24, context: 2}
-net: {channels: 8, n_conv: 4, pool: max, pool_out: 4, pool_after: 1, fc: 32, n_fc: 3, dropout: 0.5}
-train: {epochs: 4, batch_size: 32, lr: 0.002, weight_decay: 0.0001, box_weight: 10.0, patience: 0}
+net: {channels: 8, n_conv: 4, pool: max, pool_out: 4, pool_after: 1, fc: 32, n_fc: 3, dropout: 0.5,
+      init: kaiming}
+train: {epochs: 4, batch_size: 32, lr: 0.002, weight_decay: 0.0001, box_weight: 10.0, patience: 0,
+        optimizer: adamw, lr_schedule: cosine, box_bias_init: true}
 loop:
   initial_per_class: 10
   query_size: 25
