@@ -68,13 +68,25 @@ def run_active(args: argparse.Namespace) -> int:
     if args.target in ACTIONS:
         if not args.run:
             raise ValueError(f"frustal active {args.target} RUN: the run folder is missing")
-        return _query(args) if args.target == "query" else _label(args)
+        from active.runner import run_lock
+
+        if not Path(args.run).is_dir():
+            raise ValueError(f"frustal active {args.target}: {args.run} is not a run folder")
+        with run_lock(args.run):
+            return _query(args) if args.target == "query" else _label(args)
     if args.run:
         raise ValueError(f"unexpected argument {args.run!r} (sub-actions: {', '.join(ACTIONS)})")
     return _grid(args)
 
 
 def _grid(args: argparse.Namespace) -> int:
+    from active.runner import run_lock
+
+    with run_lock(args.target):  # store building, recall and the grid: one process at a time per RUN
+        return _grid_locked(args)
+
+
+def _grid_locked(args: argparse.Namespace) -> int:
     from active.config import load_config
     from active.runner import prepare_run, run_grid
 
@@ -125,6 +137,7 @@ def _grid(args: argparse.Namespace) -> int:
         workers=max(1, workers),
         full_reference=cfg.loop.full_reference and not args.no_full,
         progress=not args.quiet,
+        lock=False,
     )
     if not args.quiet:
         print(_summary(run_dir, info))

@@ -31,8 +31,9 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -329,6 +330,36 @@ def write_proposal_recall(
     return out
 
 
+class RunInUse(RuntimeError):
+    """Another live process is running this RUN folder's grid."""
+
+
+@contextmanager
+def run_lock(run_dir: str | Path) -> Iterator[None]:
+    """Hold ``RUN/.lock`` (an advisory ``flock``) while a grid runs, so a second ``frustal active`` on the
+    same folder fails at once instead of writing the same ledgers twice. The kernel drops the lock when
+    its holder dies, so a killed run never leaves a stale lock behind."""
+    import fcntl
+
+    path = Path(run_dir) / ".lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fh = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "unknown"
+            raise RunInUse(f"{run_dir}: another frustal active is running it (pid {holder})") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        yield
+    finally:
+        fh.close()
+
+
 def run_grid(
     run_dir: str | Path,
     cfg: ActiveConfig,
@@ -339,11 +370,32 @@ def run_grid(
     full_reference: bool = True,
     annotator: str = "simulated",
     progress: bool = True,
+    lock: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run every (strategy, repeat) and the reference in ``workers`` processes; resume what exists."""
+    """Run every (strategy, repeat) and the reference in ``workers`` processes; resume what exists.
+
+    With `lock`, holds `run_lock` (raises `RunInUse` if another live process runs the same folder);
+    ``lock=False`` for a caller that already holds it."""
+    args = (Path(run_dir), cfg, strategies, repeats, stores, workers, full_reference, annotator, progress)
+    if not lock:
+        return _run_grid(*args)
+    with run_lock(run_dir):
+        return _run_grid(*args)
+
+
+def _run_grid(
+    run_dir: Path,
+    cfg: ActiveConfig,
+    strategies: Sequence[str],
+    repeats: int,
+    stores: dict[str, Path],
+    workers: int,
+    full_reference: bool,
+    annotator: str,
+    progress: bool,
+) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
-    run_dir = Path(run_dir)
     jobs: list[tuple[str, int]] = [(s, r) for s in strategies for r in range(repeats)]
     if full_reference:
         jobs.append(("full", 0))
@@ -389,7 +441,14 @@ def run_grid(
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        from kitti.workers import exit_with_parent
+
+        with ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=exit_with_parent,
+            initargs=(os.getpid(),),
+        ) as ex:
             futs: dict[Future, tuple[str, int]] = {
                 ex.submit(run_job, str(run_dir), j, cfg, st, threads, annotator): j for j in jobs
             }

@@ -399,7 +399,14 @@ def train_ensemble(
         tr.maps.share_memory_()
         if va is not None:
             va.maps.share_memory_()
-        with ProcessPoolExecutor(max_workers=nw, mp_context=tmp.get_context("spawn")) as ex:
+        from kitti.workers import exit_with_parent
+
+        with ProcessPoolExecutor(
+            max_workers=nw,
+            mp_context=tmp.get_context("spawn"),
+            initializer=exit_with_parent,
+            initargs=(os.getpid(),),
+        ) as ex:
             futs = [ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s) for s in seeds]
             for f in futs:
                 state, h = f.result()

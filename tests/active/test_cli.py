@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 
 import numpy as np
@@ -144,3 +145,17 @@ def test_dispatch_errors(tmp_path):
     assert main(["active", "query", str(tmp_path / "nope"), "--export", str(tmp_path / "x")]) == 1
     assert main(["active", str(tmp_path / "r"), "--setting", "perfect", "--profile", "nope"]) == 1
     assert main(["active", str(tmp_path / "r"), "--profile", "smoke", "--set", "loop.bogus=1"]) == 1
+
+
+def test_a_second_run_on_the_same_folder_is_refused(tmp_path, capsys):
+    from active.runner import RunInUse, run_lock
+
+    run = tmp_path / "r"
+    with run_lock(run):
+        with pytest.raises(RunInUse, match=f"pid {os.getpid()}"):
+            with run_lock(run):
+                pass
+        assert main(["active", str(run), "--profile", "smoke", "--data", str(tmp_path / "none")]) == 1
+        assert "another frustal active is running it" in capsys.readouterr().err
+    with run_lock(run):  # released on exit: the next run takes it
+        pass

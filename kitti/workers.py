@@ -1,0 +1,36 @@
+"""Worker processes that do not outlive the command that started them.
+
+A grid cell or an ensemble member runs for minutes inside a `ProcessPoolExecutor` worker. If the parent
+command is killed (``kill PID``, ``kill -9``, a closed terminal), such a worker would otherwise finish
+its task as an orphan: it keeps the cores busy, and a resumed run would have two processes writing the
+same ledger. `exit_with_parent` is a pool *initializer*: a daemon thread in the worker polls its parent
+and ends the worker at once when the parent is gone. Exiting mid-step is safe for the same reason
+``kill -9`` is: every ledger write is one SQLite transaction (the active tests kill a run and resume).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+POLL_SECONDS = 1.0
+
+
+def _watch(parent_pid: int, interval: float) -> None:
+    while True:
+        # A dead parent's children are re-parented (to init or a subreaper): the parent pid changes.
+        if os.getppid() != parent_pid:
+            os._exit(3)
+        time.sleep(interval)
+
+
+def exit_with_parent(parent_pid: int, interval: float = POLL_SECONDS) -> None:
+    """Pool initializer: end this worker process when process `parent_pid` (its parent) has died.
+
+    Pass ``os.getpid()`` of the process creating the pool. A no-op if the worker's parent is not
+    `parent_pid` (e.g. a forkserver's child, whose parent is the server process).
+    """
+    if os.getppid() != parent_pid:
+        return
+    threading.Thread(target=_watch, args=(parent_pid, interval), daemon=True, name="exit-with-parent").start()
