@@ -32,7 +32,7 @@ import sys
 import time
 import traceback
 from collections.abc import Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Future, wait
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -441,14 +441,9 @@ def _run_grid(
     else:
         import multiprocessing as mp
 
-        from kitti.workers import exit_with_parent
+        from kitti.workers import process_pool
 
-        with ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=mp.get_context("spawn"),
-            initializer=exit_with_parent,
-            initargs=(os.getpid(),),
-        ) as ex:
+        with process_pool(workers, mp.get_context("spawn")) as ex:
             futs: dict[Future, tuple[str, int]] = {
                 ex.submit(run_job, str(run_dir), j, cfg, st, threads, annotator): j for j in jobs
             }

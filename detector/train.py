@@ -24,7 +24,6 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -399,14 +398,9 @@ def train_ensemble(
         tr.maps.share_memory_()
         if va is not None:
             va.maps.share_memory_()
-        from kitti.workers import exit_with_parent
+        from kitti.workers import process_pool
 
-        with ProcessPoolExecutor(
-            max_workers=nw,
-            mp_context=tmp.get_context("spawn"),
-            initializer=exit_with_parent,
-            initargs=(os.getpid(),),
-        ) as ex:
+        with process_pool(nw, tmp.get_context("spawn")) as ex:
             futs = [ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s) for s in seeds]
             for f in futs:
                 state, h = f.result()

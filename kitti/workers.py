@@ -13,6 +13,8 @@ from __future__ import annotations
 import os
 import threading
 import time
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 POLL_SECONDS = 1.0
 
@@ -34,3 +36,13 @@ def exit_with_parent(parent_pid: int, interval: float = POLL_SECONDS) -> None:
     if os.getppid() != parent_pid:
         return
     threading.Thread(target=_watch, args=(parent_pid, interval), daemon=True, name="exit-with-parent").start()
+
+
+def process_pool(max_workers: int, mp_context: Any) -> ProcessPoolExecutor:
+    """A `ProcessPoolExecutor` whose workers run `exit_with_parent` for the calling process."""
+    return ProcessPoolExecutor(
+        max_workers=max_workers,
+        mp_context=mp_context,
+        initializer=exit_with_parent,
+        initargs=(os.getpid(),),
+    )

@@ -29,7 +29,7 @@ PARENT = textwrap.dedent(
 
     if __name__ == "__main__":
         watch = sys.argv[2] == "watch"
-        kw = dict(initializer=exit_with_parent, initargs=(os.getpid(),)) if watch else {{}}
+        kw = dict(initializer=exit_with_parent, initargs=(os.getpid(),)) if watch else {{}}  # as process_pool
         with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), **kw) as ex:
             ex.submit(task, sys.argv[1]).result()
     """
