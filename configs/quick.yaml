@@ -19,8 +19,9 @@
 # With n0 = 20/class (<= 100), k = 60 and K = 15 a network sees sum_j (n0 + j k) = 16 * 100 + 60 * 120 =
 # 8800 labelled samples over the run, x 20 epochs (more for the small early sets: min_updates 200) =
 # ~200k sample-epochs; measured ~15 core-s a training on the quiet machine, so ~16 x 14 trainings x 15 s
-# = ~3400 core-s a repeat, x 3 = ~10000 of the 10800 with pool scoring. The session-2 grid (old recipe,
-# 30 epochs) took 9921 core-s; the second setting's took 4234 (budget 3600).
+# = ~3400 core-s a repeat, x 3 = ~10000 of the 10800 with pool scoring. Measured (session 3, this
+# recipe): the first setting's grid took 9419 core-s (results/quick-perfect/time.txt); the session-2
+# grid (old recipe, 30 epochs) 9921, and that session's second-setting grid 4234 (budget 3600).
 #
 # Scale chosen and why:
 # - S=32 maps (paper 100): the synthetic objects' silhouettes survive at 32 px; cost falls ~10x.
