@@ -11,6 +11,7 @@ Every stage skips what is already on disk, so a killed demo picks up where it st
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from collections.abc import Sequence
@@ -28,6 +29,30 @@ def _step(title: str, argv: list[str]) -> None:
     if rc != 0:
         raise SystemExit(f"demo: '{argv[0]}' failed with exit code {rc}")
     print(f"--- {title}: {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+def _config_changed(run: Path, profile: str) -> bool:
+    """Whether ``run`` was made with another configuration than `profile` resolves to now (e.g. by an
+    older frustal): the grid refuses to resume such a run, and a demo should just start it again."""
+    import json
+
+    from active.config import load_config, to_dict
+
+    rj = run / "run.json"
+    if not rj.is_file():
+        return False
+    old = json.loads(rj.read_text()).get("config", {})
+    new = json.loads(json.dumps(to_dict(load_config(profile)), default=str))
+    for section, want in new.items():
+        have = old.get(section)
+        if section == "net" and isinstance(want, dict) and isinstance(have, dict):
+            # the class count is set from the stores at run time
+            have, want = dict(have), dict(want)
+            have.pop("num_classes", None)
+            want.pop("num_classes", None)
+        if have != want:
+            return True
+    return False
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -65,6 +90,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             str(recall_json),
         ]
         _step("2/4 recall of the proposal stage (Table II)", recall)
+    if _config_changed(run, args.profile):
+        aside = out / "run.previous"
+        if aside.exists():
+            shutil.rmtree(aside)
+        run.rename(aside)
+        print(f"demo: {run} was made with another configuration; moved to {aside}, starting again")
     _step(
         "3/4 active learning, first setting ('perfect' proposals)",
         [

@@ -36,3 +36,21 @@ def test_every_subcommand_is_wired(name: str) -> None:
 def test_python_dash_m() -> None:
     r = subprocess.run([sys.executable, "-m", "frustal", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.startswith("frustal ")
+
+
+def test_demo_restarts_a_run_made_with_another_config(tmp_path):
+    import json
+
+    from active.config import load_config, to_dict
+    from frustal.demo import _config_changed
+
+    run = tmp_path / "run"
+    assert not _config_changed(run, "demo")  # nothing there yet
+    run.mkdir()
+    cfg = json.loads(json.dumps(to_dict(load_config("demo")), default=str))
+    cfg["net"]["num_classes"] = 5  # set from the stores at run time: not a change
+    (run / "run.json").write_text(json.dumps({"config": cfg}))
+    assert not _config_changed(run, "demo")
+    cfg["train"]["epochs"] += 1
+    (run / "run.json").write_text(json.dumps({"config": cfg}))
+    assert _config_changed(run, "demo")
