@@ -84,6 +84,23 @@ def _cap(idx: np.ndarray, cap: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(idx, size=cap, replace=False)) if 0 < cap < len(idx) else np.sort(idx)
 
 
+def _changed_sections(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """The sections of a resolved config (`to_dict`, JSON-normalised) that differ between two runs."""
+    return sorted(k for k in new if old.get(k) != new[k])
+
+
+def config_changes(run_dir: str | Path, cfg: ActiveConfig) -> list[str]:
+    """Sections in which ``RUN/run.json``'s config differs from `cfg` resolved for that run (its class count
+    and setting), i.e. why resuming RUN with `cfg` would be refused; [] without a run.json."""
+    rj = Path(run_dir) / "run.json"
+    if not rj.is_file():
+        return []
+    old = json.loads(rj.read_text())
+    have = old.get("config", {})
+    resolved = consistent(cfg, num_classes=have.get("net", {}).get("num_classes"), setting=old.get("setting"))
+    return _changed_sections(have, json.loads(json.dumps(to_dict(resolved), default=_json_default)))
+
+
 def build_stores(
     stores_dir: str | Path,
     data: str | Path,
@@ -513,8 +530,8 @@ def prepare_run(
     cfg = consistent(cfg, num_classes=len(pool.class_names), setting=setting)
     cfg_dict = json.loads(json.dumps(to_dict(cfg), default=_json_default))
     if old is not None:
-        if old.get("config") != cfg_dict:
-            diff = sorted(k for k in cfg_dict if old.get("config", {}).get(k) != cfg_dict[k])
+        diff = _changed_sections(old.get("config", {}), cfg_dict)
+        if diff:
             raise ValueError(
                 f"{rj}: the run was made with another config (sections {diff}); use a new RUN "
                 "or the same --profile/--set"

@@ -34,25 +34,10 @@ def _step(title: str, argv: list[str]) -> None:
 def _config_changed(run: Path, profile: str) -> bool:
     """Whether ``run`` was made with another configuration than `profile` resolves to now (e.g. by an
     older frustal): the grid refuses to resume such a run, and a demo should just start it again."""
-    import json
+    from active.config import load_config
+    from active.runner import config_changes
 
-    from active.config import load_config, to_dict
-
-    rj = run / "run.json"
-    if not rj.is_file():
-        return False
-    old = json.loads(rj.read_text()).get("config", {})
-    new = json.loads(json.dumps(to_dict(load_config(profile)), default=str))
-    for section, want in new.items():
-        have = old.get(section)
-        if section == "net" and isinstance(want, dict) and isinstance(have, dict):
-            # the class count is set from the stores at run time
-            have, want = dict(have), dict(want)
-            have.pop("num_classes", None)
-            want.pop("num_classes", None)
-        if have != want:
-            return True
-    return False
+    return bool(config_changes(run, load_config(profile)))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
