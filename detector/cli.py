@@ -43,6 +43,23 @@ from typing import Any
 import numpy as np
 
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default.pt"
+"""The first setting's network (ground-truth proposals; the 5 paper classes, no Background)."""
+DEFAULT_PRETRAINED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default_pretrained.pt"
+"""The second setting's network (image-detector proposals; Small Vehicle, Human and Background)."""
+
+
+def default_checkpoint(proposals: str) -> Path:
+    """The shipped checkpoint that matches a proposal source spec.
+
+    ``gt`` (jittered or not) gives ground-truth boxes, the paper's first setting: `DEFAULT_CHECKPOINT`.
+    Every other source (``pretrained``, ``pretrained:CARD``, ``file:``, plug-ins) gives image-detector
+    boxes, some of them on no object at all, which only a network trained with a Background class can
+    reject: `DEFAULT_PRETRAINED_CHECKPOINT`, the second setting's.
+    """
+    kind = proposals.split(":", 1)[0]
+    return DEFAULT_CHECKPOINT if kind == "gt" else DEFAULT_PRETRAINED_CHECKPOINT
+
+
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 # Paper class -> KITTI type of the result files (the most common KITTI type of each class).
@@ -229,7 +246,10 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--checkpoint",
         default=None,
-        help=f"detector checkpoint (default: {DEFAULT_CHECKPOINT.name} shipped with frustal)",
+        help=(
+            f"detector checkpoint (default: shipped with frustal, {DEFAULT_CHECKPOINT.name} for gt "
+            f"proposals, {DEFAULT_PRETRAINED_CHECKPOINT.name} with a Background class for any other source)"
+        ),
     )
     parser.add_argument("--out", required=True, help="output folder of the KITTI result files")
     parser.add_argument(
@@ -296,7 +316,7 @@ def run_detect(args: argparse.Namespace) -> int:
         raise ValueError(f"--mc-samples must be >= 0, got {args.mc_samples}")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    ckpt = Path(args.checkpoint) if args.checkpoint else DEFAULT_CHECKPOINT
+    ckpt = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.proposals)
     if not ckpt.is_file():
         hint = (
             " (the default checkpoint is not installed; train one with `frustal train`)"
@@ -307,6 +327,12 @@ def run_detect(args: argparse.Namespace) -> int:
     model, meta = load_checkpoint(ckpt)
     class_names = list(meta["class_names"])
     background = meta.get("background")
+    if background is None and args.proposals.split(":", 1)[0] != "gt" and not args.quiet:
+        print(
+            f"note: {ckpt.name} has no Background class, so every {args.proposals} proposal with LiDAR "
+            "points in its frustum becomes a detection (a second-setting checkpoint rejects false boxes)",
+            file=sys.stderr,
+        )
     nz = meta["normalisers"]
     scale = np.array([nz["w_max"], nz["l_max"], nz["h_max"], nz["d_max"]], dtype=np.float64)
     fr = meta.get("frustum") or {}
@@ -395,6 +421,11 @@ def run_detect(args: argparse.Namespace) -> int:
                     if iou[k, j] < 0.5:
                         continue
                     gt_cls = frame.labels.paper_classes[j]
+                    # the second setting learns only some classes: an object of another class is, for
+                    # this network, Background (as in its training stores' mining)
+                    expected = (
+                        gt_cls if gt_cls in class_names or background is None else class_names[background]
+                    )
                     objects.append(
                         {
                             "frame": fid,
@@ -403,7 +434,8 @@ def run_detect(args: argparse.Namespace) -> int:
                             "gt_class": str(gt_cls),
                             "pred_class": class_names[cls[k]],
                             "prob": float(probs[k, cls[k]]),
-                            "correct": bool(class_names[cls[k]] == gt_cls),
+                            "expected_class": str(expected),
+                            "correct": bool(class_names[cls[k]] == expected),
                             "d_gt": float(d_gt[j]),
                             "d_pred": float(wlhd[k, 3]),
                             "rel_d_error": float(abs(wlhd[k, 3] - d_gt[j]) / d_gt[j]),

@@ -212,3 +212,57 @@ def test_detect_pretrained_drops_empty_frustums(kitti_sample, tiny_checkpoint, t
     s, s_all = (json.loads((d / "summary.json").read_text()) for d in (out, out_all))
     assert s["proposals"] == s_all["proposals"] == s_all["detections"]  # no Background class: all written
     assert s["detections"] <= s_all["detections"]
+
+
+@pytest.mark.parametrize(
+    "spec, name",
+    [
+        ("gt", "default.pt"),
+        ("gt:jitter=0.1", "default.pt"),
+        ("pretrained", "default_pretrained.pt"),
+        ("pretrained:other.yaml", "default_pretrained.pt"),
+        ("file:/some/dets", "default_pretrained.pt"),
+    ],
+)
+def test_default_checkpoint_follows_the_setting(spec, name):
+    from detector.cli import default_checkpoint
+
+    assert default_checkpoint(spec).name == name
+
+
+def test_shipped_checkpoints_match_their_settings():
+    """default.pt: the first setting's 5 classes, no Background; default_pretrained.pt: the second
+    setting's Small Vehicle / Human / Background (what `detect --proposals pretrained` relies on)."""
+    from detector.cli import DEFAULT_CHECKPOINT, DEFAULT_PRETRAINED_CHECKPOINT
+
+    _, first = load_checkpoint(DEFAULT_CHECKPOINT)
+    assert list(first["class_names"]) == ["Small Vehicle", "Human", "Truck", "Tram", "Misc"]
+    assert first.get("background") is None
+    _, second = load_checkpoint(DEFAULT_PRETRAINED_CHECKPOINT)
+    names = list(second["class_names"])
+    assert second["background"] is not None and names[second["background"]] == "Background"
+    assert set(names) == {"Small Vehicle", "Human", "Background"}
+
+
+def test_detect_pretrained_uses_the_second_setting_network(kitti_sample, tmp_path):
+    """Without --checkpoint, detector proposals go to the shipped second-setting network, which rejects
+    most of them as Background (the first-setting one writes every non-empty proposal); an object of a
+    class that network does not learn (a Truck) is expected to come out as Background."""
+    from pathlib import Path
+
+    card = Path(__file__).resolve().parents[2] / "proposals" / "models" / "frustal_det.yaml"
+    if not card.is_file():
+        pytest.skip("frustal's pretrained proposal model is not installed")
+    out = tmp_path / "pre"
+    assert detect_main([str(kitti_sample), "--proposals", "pretrained", "--out", str(out), "--quiet"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["checkpoint"].endswith("default_pretrained.pt")
+    assert s["detections"] < s["proposals"]
+    for f in out.glob("*.txt"):
+        for line in f.read_text().splitlines():
+            assert len(line.split()) == 16 and line.split()[0] in ("Car", "Pedestrian")
+    objects = json.loads((out / "objects.json").read_text()) if (out / "objects.json").is_file() else []
+    for o in objects:
+        want = o["gt_class"] if o["gt_class"] in ("Small Vehicle", "Human") else "Background"
+        assert o["expected_class"] == want
+        assert o["correct"] == (o["pred_class"] == want)
