@@ -138,5 +138,52 @@ provenance:
     command: frustal train-proposer /work/data_det/synth_s1 /tmp/active_data/synth300 /work/data_det/synth_s2
       --split available --out /work/data_det/run2 --init /work/data_det/run1/model.pt --minutes 32 --lr
       2e-3 --box-weight 5 --threads 1 --batch-size 8
+  - datasets:
+    - root: /work/synth7481
+      split: train
+      frames: 3740
+      ids_sha1: 0009a514b9f2
+      first_last:
+      - '000002'
+      - 007478
+      synth: null
+    - root: /tmp/det/synth1000
+      split: train
+      frames: 500
+      ids_sha1: d69ef2184e8a
+      first_last:
+      - '000000'
+      - 000997
+      synth: null
+    train_config:
+      minutes: 45.0
+      epochs: 1000
+      batch_size: 8
+      lr: 0.001
+      weight_decay: 0.0001
+      warmup_iters: 100
+      seed: 0
+      threads: 1
+      scale_range:
+      - 0.7
+      - 1.4
+      flip: true
+      colour: true
+      min_box_px: 2.0
+      crop_width: 320
+      box_weight: 5.0
+      checkpoint_minutes: 5.0
+      extra: {}
+    iterations: 4128
+    epochs: 8
+    train_seconds: 2700.5
+    objects:
+      Small Vehicle: 20069
+      Human: 4385
+    final_loss: 1.6723444944503945
+    init: /work/data_det/run2/model.pt
+    command: frustal train-proposer /work/synth7481 /tmp/det/synth1000 --split train --out /work/data_det/run4
+      --init /work/data_det/run2/model.pt --minutes 45 --lr 1e-3 --box-weight 5 --threads 1 --batch-size
+      8
   torch: 2.13.0+cpu
-  created: '2026-12-13T11:59:20Z'
+  created: '2026-12-13T20:15:28Z'
