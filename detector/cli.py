@@ -316,6 +316,7 @@ def run_detect(args: argparse.Namespace) -> int:
         raise ValueError(f"--mc-samples must be >= 0, got {args.mc_samples}")
     if args.threads > 0:
         torch.set_num_threads(args.threads)
+    is_gt = args.proposals.split(":", 1)[0] == "gt"
     ckpt = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.proposals)
     if not ckpt.is_file():
         hint = (
@@ -327,7 +328,7 @@ def run_detect(args: argparse.Namespace) -> int:
     model, meta = load_checkpoint(ckpt)
     class_names = list(meta["class_names"])
     background = meta.get("background")
-    if background is None and args.proposals.split(":", 1)[0] != "gt" and not args.quiet:
+    if background is None and not is_gt and not args.quiet:
         print(
             f"note: {ckpt.name} has no Background class, so every {args.proposals} proposal with LiDAR "
             "points in its frustum becomes a detection (a second-setting checkpoint rejects false boxes)",
@@ -346,7 +347,6 @@ def run_detect(args: argparse.Namespace) -> int:
     if args.max_frames > 0:
         ids = ids[: args.max_frames]
     source = get_source(args.proposals)
-    is_gt = args.proposals.split(":", 1)[0] == "gt"
     if is_gt:
         missing = [i for i in ids if not ds.has_labels(i)]
         if missing:
