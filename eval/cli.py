@@ -63,6 +63,15 @@ def configure_report(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--dpi", type=int, default=120, help="resolution of the PNG figures (default 120)")
     parser.add_argument("--baseline", default="random", help="baseline strategy (default random)")
+    parser.add_argument(
+        "--extend",
+        action="append",
+        type=Path,
+        default=[],
+        metavar="RUN2",
+        help="a run of the same stores and config but more steps (loop.steps): its longer ledgers "
+        "replace this run's, e.g. the Baseline run on until it reaches Table I's levels (repeatable)",
+    )
 
 
 def run_report(args: argparse.Namespace) -> int:
@@ -82,6 +91,7 @@ def run_report(args: argparse.Namespace) -> int:
         baseline=args.baseline,
         pretrained_run=args.pretrained_run,
         dpi=args.dpi,
+        extend=tuple(args.extend),
     )
     page = build_report(args.run, args.out, opt)
     print(page)

@@ -11,6 +11,7 @@ t = (w/w_max, l/l_max, h/h_max, d/d_max) (dimensionless).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import re
@@ -348,3 +349,64 @@ def load_run(run_dir: Path | str) -> Run:
         class_names=_class_names(run_dir, info, ledgers),
         notes=notes,
     )
+
+
+#: loop settings that only say how far a run goes; runs that differ in nothing else can extend each other.
+_LENGTH_KEYS = ("steps", "target_accuracy")
+
+
+def _without_length(config: dict[str, Any]) -> dict[str, Any]:
+    cfg = json.loads(json.dumps(config))
+    loop = cfg.get("loop")
+    if isinstance(loop, dict):
+        for k in _LENGTH_KEYS:
+            loop.pop(k, None)
+    return cfg
+
+
+def extend_run(run: Run, other: Run) -> Run:
+    """``run`` with the longer ledgers of ``other``: a run of the same stores and config that only differs
+    in ``loop.steps`` / ``loop.target_accuracy`` (e.g. the Baseline run on for more steps, so that Table I
+    can say where it reaches a level the grid's last step does not).
+
+    For each (strategy, repeat) the ledger with more finished steps is kept; strategies only in ``other`` are
+    added. The reference network, recall and run.json stay ``run``'s. A note per replaced ledger says how
+    far the two agree on the steps both finished (the loop is deterministic per seed and thread count, so
+    they normally agree exactly). Different stores or config are a ValueError.
+    """
+    for key in ("pool", "test"):
+        a, b = (run.info.get("stores") or {}).get(key), (other.info.get("stores") or {}).get(key)
+        if a != b:
+            raise ValueError(f"{other.path}: its {key} store is {b!r}, not {a!r} as in {run.path}")
+    if run.setting != other.setting:
+        raise ValueError(f"{other.path}: setting {other.setting!r}, not {run.setting!r} as in {run.path}")
+    ca = _without_length(run.info.get("config") or {})
+    cb = _without_length(other.info.get("config") or {})
+    if ca != cb:
+        diff = sorted(k for k in set(ca) | set(cb) if ca.get(k) != cb.get(k))
+        raise ValueError(
+            f"{other.path}: made with another config (sections {diff}) than {run.path}; only "
+            + " and ".join(f"loop.{k}" for k in _LENGTH_KEYS)
+            + " may differ"
+        )
+    ledgers = {s: list(group) for s, group in run.ledgers.items()}
+    notes = list(run.notes)
+    for s, group in other.ledgers.items():
+        mine = {led.repeat: led for led in ledgers.get(s, [])}
+        for led in group:
+            old = mine.get(led.repeat)
+            n_new = len(led.finished_steps())
+            if old is not None and n_new <= len(old.finished_steps()):
+                continue
+            msg = f"{s} repeat {led.repeat}: {n_new} finished steps from {other.path}"
+            if old is not None:
+                a, b = old.steps(), led.steps()
+                common, ia, ib = np.intersect1d(a.step, b.step, return_indices=True)
+                if len(common):
+                    d = np.abs(a.column("accuracy")[ia] - b.column("accuracy")[ib])
+                    msg += f" (replacing {len(old.finished_steps())}; on the {len(common)} shared steps"
+                    msg += f" the test accuracy differs by at most {float(np.nanmax(d)):.4f})"
+            mine[led.repeat] = led
+            notes.append(msg)
+        ledgers[s] = [mine[r] for r in sorted(mine)]
+    return dataclasses.replace(run, ledgers=ledgers, notes=notes)

@@ -33,7 +33,7 @@ import numpy as np
 from eval import calibration as cal
 from eval import classdist, plots, sparsification, tables
 from eval.curves import Curve, learning_curves, per_class_curves
-from eval.ledger_io import Run, display_name, load_run
+from eval.ledger_io import Run, display_name, extend_run, load_run
 
 ESTIMATOR_RUNS = ("softmax-entropy", "mc-entropy", "ensemble-entropy")
 """The runs whose uncertainty Fig. 4 and Fig. 6 compare (single softmax, MC-dropout, ensemble)."""
@@ -54,6 +54,7 @@ class ReportOptions:
     baseline: str = "random"
     pretrained_run: Path | None = None
     dpi: int = plots.DPI
+    extend: tuple[Path, ...] = ()  # runs whose longer ledgers replace this run's (`extend_run`)
 
 
 @dataclass
@@ -581,6 +582,8 @@ def build_report(
     """Write the report of ``run_dir`` into ``out`` (default ``RUN/report``); return the HTML page's path."""
     opt = options or ReportOptions()
     run = load_run(run_dir)
+    for other in opt.extend:
+        run = extend_run(run, load_run(other))
     out = Path(out) if out is not None else run.path / "report"
     out.mkdir(parents=True, exist_ok=True)
     pretrained = load_run(opt.pretrained_run) if opt.pretrained_run is not None else None

@@ -322,3 +322,71 @@ def test_class_distribution_by_hand_with_unequal_repeats(tmp_path: Path) -> None
     np.testing.assert_allclose(cd.strategy_fraction, [[1 / 6, 0], [1 / 6, 2 / 3]])
     np.testing.assert_allclose(cd.relative, [[1 / 6 - 1 / 3, -2 / 3], [1 / 6, 2 / 3]])
     np.testing.assert_allclose(cd.pool_share, [0.5, 0.5])
+
+
+def _set_loop(run: Path, steps: int) -> None:
+    """Give a fake run a config with a loop section (as the active runner writes it)."""
+    info = json.loads((run / "run.json").read_text())
+    info["config"] = {
+        "class_names": info["config"]["class_names"],
+        "loop": {"steps": steps, "query_size": 200},
+    }
+    (run / "run.json").write_text(json.dumps(info))
+
+
+def test_extend_run_takes_the_longer_baseline(tmp_path: Path) -> None:
+    from eval.ledger_io import extend_run
+    from eval.tables import table_one
+
+    grid = make_fake_run(
+        tmp_path / "grid",
+        strategies=["random", "ensemble-entropy"],
+        n_steps=10,
+        n_pool=8000,
+        with_arrays=False,
+    )
+    longer = make_fake_run(
+        tmp_path / "long", strategies=["random"], n_steps=22, n_pool=8000, with_arrays=False
+    )
+    _set_loop(grid, 10)
+    _set_loop(longer, 22)
+    run = load_run(grid)
+    cell = {c.level: c for c in table_one(run).cells["random"] if c.task == "cls"}
+    assert cell[0.05].n_mean is None  # the grid's Baseline never gets within 5 points of 0.9
+
+    ext = extend_run(run, load_run(longer))
+    assert [len(led.finished_steps()) for led in ext.ledgers["random"]] == [23, 23]
+    assert [len(led.finished_steps()) for led in ext.ledgers["ensemble-entropy"]] == [11, 11]
+    assert any("random repeat 0: 23 finished steps" in n and "at most 0.0000" in n for n in ext.notes)
+    t1 = table_one(ext)
+    base = {c.level: c for c in t1.cells["random"] if c.task == "cls"}
+    ens = {c.level: c for c in t1.cells["ensemble-entropy"] if c.task == "cls"}
+    # acc = 0.895 - 0.3 exp(-(n - 1000) / tau): within 0.05 from n - 1000 >= 3794 (tau 2000) / 1707 (900)
+    assert base[0.05].n_mean == 1000 + 19 * 200
+    assert ens[0.05].n_mean == 1000 + 9 * 200
+    assert ens[0.05].saving == pytest.approx(100 * (1 - 2800 / 4800), abs=0.5)
+    assert not ens[0.05].saving_is_bound
+
+    # the CLI: same numbers in the written table
+    out = tmp_path / "rep"
+    assert main(["report", str(grid), "--extend", str(longer), "--out", str(out), "--dpi", "40"]) == 0
+    assert "4800" in (out / "table1.md").read_text()
+
+
+def test_extend_run_refuses_another_config_or_store(tmp_path: Path) -> None:
+    from eval.ledger_io import extend_run
+
+    a = make_fake_run(tmp_path / "a", strategies=["random"], n_steps=2, with_arrays=False)
+    b = make_fake_run(tmp_path / "b", strategies=["random"], n_steps=4, with_arrays=False)
+    _set_loop(a, 2)
+    _set_loop(b, 4)
+    info = json.loads((b / "run.json").read_text())
+    info["config"]["loop"]["query_size"] = 100
+    (b / "run.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=r"another config \(sections \['loop'\]\)"):
+        extend_run(load_run(a), load_run(b))
+    info["config"]["loop"]["query_size"] = 200
+    info["stores"]["test"] = "elsewhere/test"
+    (b / "run.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match="test store"):
+        extend_run(load_run(a), load_run(b))
