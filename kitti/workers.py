@@ -19,23 +19,38 @@ from typing import Any
 POLL_SECONDS = 1.0
 
 
-def _watch(parent_pid: int, interval: float) -> None:
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def _watch(parent_pid: int, first_ppid: int, interval: float) -> None:
     while True:
-        # A dead parent's children are re-parented (to init or a subreaper): the parent pid changes.
-        if os.getppid() != parent_pid:
+        # A dead parent's children are re-parented (to init or a subreaper): the parent pid changes. The
+        # liveness check covers a worker whose parent is not `parent_pid` (a forkserver's child).
+        if os.getppid() != first_ppid or not _alive(parent_pid):
             os._exit(3)
         time.sleep(interval)
 
 
 def exit_with_parent(parent_pid: int, interval: float = POLL_SECONDS) -> None:
-    """Pool initializer: end this worker process when process `parent_pid` (its parent) has died.
+    """Pool initializer: end this worker process when process `parent_pid` (the pool's creator) has died.
 
-    Pass ``os.getpid()`` of the process creating the pool. A no-op if the worker's parent is not
-    `parent_pid` (e.g. a forkserver's child, whose parent is the server process).
+    Pass ``os.getpid()`` of the process creating the pool. A spawned worker takes seconds to import its
+    modules before the initializer runs; a parent killed in that window has already re-parented it, so
+    the worker exits here at once rather than living on as an orphan that takes the queued tasks.
     """
-    if os.getppid() != parent_pid:
-        return
-    threading.Thread(target=_watch, args=(parent_pid, interval), daemon=True, name="exit-with-parent").start()
+    first_ppid = os.getppid()
+    if first_ppid != parent_pid and not _alive(parent_pid):
+        os._exit(3)
+    threading.Thread(
+        target=_watch, args=(parent_pid, first_ppid, interval), daemon=True, name="exit-with-parent"
+    ).start()
 
 
 def process_pool(max_workers: int, mp_context: Any) -> ProcessPoolExecutor:

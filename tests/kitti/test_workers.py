@@ -74,3 +74,37 @@ def test_worker_exits_when_its_parent_is_killed(tmp_path):
     # the control: without the initializer the orphan would have gone on with its 2-minute task
     _, gone_plain = _worker_after_parent_killed(tmp_path, "plain")
     assert not gone_plain
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="re-parenting as on Linux")
+def test_worker_whose_parent_died_before_its_initializer_exits(tmp_path):
+    """A parent killed while its spawned workers still import (seconds) must not leave orphans: the
+    initializer runs after the parent is gone, in a worker already re-parented."""
+    script = tmp_path / "late.py"
+    script.write_text(
+        textwrap.dedent(
+            f"""
+            import os, subprocess, sys, time
+            sys.path.insert(0, {str(ROOT)!r})
+            from kitti.workers import exit_with_parent
+            dead = subprocess.Popen([sys.executable, "-c", "pass"])
+            dead.wait()  # a parent pid that no longer exists
+            exit_with_parent(dead.pid, interval=0.1)
+            time.sleep(30)  # an orphan would sleep on
+            sys.exit(0)
+            """
+        )
+    )
+    t = time.time()
+    rc = subprocess.run([sys.executable, str(script)], timeout=60).returncode
+    assert rc == 3
+    assert time.time() - t < 20
+
+
+def test_worker_stays_while_its_parent_lives():
+    code = (
+        f"import sys, time, os; sys.path.insert(0, {str(ROOT)!r}); import kitti.workers as w;"
+        "w.exit_with_parent(os.getppid(), interval=0.05); time.sleep(0.5); print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "ok"
