@@ -353,13 +353,16 @@ def load_run(run_dir: Path | str) -> Run:
 
 #: loop settings that only say how far a run goes; runs that differ in nothing else can extend each other.
 _LENGTH_KEYS = ("steps", "target_accuracy")
+#: settings that say how a run is executed, not what it computes (the agreement note checks the rest).
+_EXECUTION_KEYS = ("full_reference", "keep_checkpoints")
 
 
 def _without_length(config: dict[str, Any]) -> dict[str, Any]:
     cfg = json.loads(json.dumps(config))
+    cfg.pop("workers", None)
     loop = cfg.get("loop")
     if isinstance(loop, dict):
-        for k in _LENGTH_KEYS:
+        for k in _LENGTH_KEYS + _EXECUTION_KEYS:
             loop.pop(k, None)
     return cfg
 
@@ -369,10 +372,11 @@ def extend_run(run: Run, other: Run) -> Run:
     in ``loop.steps`` / ``loop.target_accuracy`` (e.g. the Baseline run on for more steps, so that Table I
     can say where it reaches a level the grid's last step does not).
 
-    For each (strategy, repeat) the ledger with more finished steps is kept; strategies only in ``other`` are
-    added. The reference network, recall and run.json stay ``run``'s. A note per replaced ledger says how
-    far the two agree on the steps both finished (the loop is deterministic per seed and thread count, so
-    they normally agree exactly). Different stores or config are a ValueError.
+    ``workers``, ``loop.full_reference`` and ``loop.keep_checkpoints`` may differ too (they do not change
+    what is computed). For each (strategy, repeat) the ledger with more finished steps is kept; strategies
+    only in ``other`` are added. The reference network, recall and run.json stay ``run``'s. A note per
+    replaced ledger says how far the two agree on the steps both finished (the loop is deterministic per
+    seed and thread count, so they normally agree exactly). Different stores or config are a ValueError.
     """
     for key in ("pool", "test"):
         a, b = (run.info.get("stores") or {}).get(key), (other.info.get("stores") or {}).get(key)
