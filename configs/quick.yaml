@@ -4,10 +4,10 @@
 #
 # Session 5: the paper's start (200 a class) and step (200), fewer steps. The earlier quick profile
 # (20 a class, 60 a step, 15 steps, pool 4000) sat where the paper's effect does not exist: uncertainty
-# sampling lost to random at every step from 160 to 400 labels (results/archive/s3-quick-perfect). Two
-# pilots (results/archive/pilots-session4.md) showed why: while the network is weak and each batch is large next
-# to the labelled set (60 on 100-250), top-k picks one confusable mode at a time (38 far "ignored"
-# objects, then 45 vans). From the paper's start of 1000 labels with 200 a step, every uncertainty
+# sampling lost to random at every step from 160 to 400 labels (results/archive/s3-quick-perfect).
+# Two pilots (results/archive/pilots-session4.md) showed why: while the network is weak and each batch
+# is large next to the labelled set (60 on 100-250), top-k picks one confusable mode at a time (38 far
+# "ignored" objects, then 45 vans). From the paper's start of 1000 labels with 200 a step, every uncertainty
 # strategy was above random at 1800 labels.
 #
 # Cost model (one thread, batch 32, quiet machine): one network at these settings trains ~75k
@@ -17,6 +17,9 @@
 # 5 members) adds ~5-15 s a step. A repeat is ~150 (random) + 3 x ~240 + 2 x ~800 (the ensembles) =
 # ~2500 core-s; x 3 = ~7500, plus the reference on the whole pool (~160). The second setting: 3 x (150 +
 # 800) = ~2900 core-s.
+# Measured (session 5, results/quick-*/time.txt): the first setting's grid 9074 core-s including
+# building its stores, wall 1 h 21 min; the second setting's 3769 including ~700 for the detector pass
+# that builds its stores, wall 35 min.
 #
 # Scale chosen and why:
 # - S=32 maps (paper 100): the synthetic objects' silhouettes survive at 32 px; cost falls ~10x.
