@@ -357,7 +357,7 @@ _LENGTH_KEYS = ("steps", "target_accuracy")
 _EXECUTION_KEYS = ("full_reference", "keep_checkpoints")
 
 
-def _without_length(config: dict[str, Any]) -> dict[str, Any]:
+def _comparable_config(config: dict[str, Any]) -> dict[str, Any]:
     cfg = json.loads(json.dumps(config))
     cfg.pop("workers", None)
     loop = cfg.get("loop")
@@ -384,13 +384,13 @@ def extend_run(run: Run, other: Run) -> Run:
             raise ValueError(f"{other.path}: its {key} store is {b!r}, not {a!r} as in {run.path}")
     if run.setting != other.setting:
         raise ValueError(f"{other.path}: setting {other.setting!r}, not {run.setting!r} as in {run.path}")
-    ca = _without_length(run.info.get("config") or {})
-    cb = _without_length(other.info.get("config") or {})
+    ca = _comparable_config(run.info.get("config") or {})
+    cb = _comparable_config(other.info.get("config") or {})
     if ca != cb:
         diff = sorted(k for k in set(ca) | set(cb) if ca.get(k) != cb.get(k))
         raise ValueError(
-            f"{other.path}: made with another config (sections {diff}) than {run.path}; only "
-            + " and ".join(f"loop.{k}" for k in _LENGTH_KEYS)
+            f"{other.path}: made with another config (sections {diff}) than {run.path}; only workers and "
+            + ", ".join(f"loop.{k}" for k in _LENGTH_KEYS + _EXECUTION_KEYS)
             + " may differ"
         )
     ledgers = {s: list(group) for s, group in run.ledgers.items()}
