@@ -67,6 +67,24 @@ CREATE TABLE IF NOT EXISTS answers (
 CREATE INDEX IF NOT EXISTS pool_step ON pool (labelled_step);
 """
 
+#: Loop settings that only say how far a run goes (``steps``, ``target_accuracy``) or how it is executed
+#: (``full_reference``, ``keep_checkpoints``), not what its steps compute. A run is resumed with other values
+#: of these (e.g. ``--set loop.steps=12`` on a finished 6-step run goes on from step 7), and two runs that
+#: differ only in them extend each other (`eval.ledger_io.extend_run`). ``workers`` is the same kind.
+RESUMABLE_LOOP_KEYS: tuple[str, ...] = ("steps", "target_accuracy", "full_reference", "keep_checkpoints")
+
+
+def comparable_config(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A resolved config (`active.config.to_dict`, JSON types) without ``workers`` and the
+    `RESUMABLE_LOOP_KEYS`: what must be equal for a ledger or run to be resumed or extended."""
+    cfg = json.loads(json.dumps(config))
+    cfg.pop("workers", None)
+    loop = cfg.get("loop")
+    if isinstance(loop, dict):
+        for k in RESUMABLE_LOOP_KEYS:
+            loop.pop(k, None)
+    return cfg
+
 
 def array_to_blob(a: np.ndarray) -> bytes:
     buf = io.BytesIO()
@@ -76,6 +94,13 @@ def array_to_blob(a: np.ndarray) -> bytes:
 
 def blob_to_array(b: bytes) -> np.ndarray:
     return np.load(io.BytesIO(b), allow_pickle=False)
+
+
+def _comparable(config_json: str | None) -> dict[str, Any] | None:
+    try:
+        return comparable_config(json.loads(config_json)) if config_json else None
+    except (TypeError, ValueError):
+        return None
 
 
 class Ledger:
@@ -132,7 +157,8 @@ class Ledger:
         pool_labels: (n_pool,) int ground truth for the simulated annotator, or None (a person labels).
         test_labels (N_test,) int64 and test_targets (N_test, 4) float32 go to ``arrays`` at step -1.
         Returns True if created now, False if it existed. Raises ValueError if the existing ledger belongs
-        to another strategy/repeat/seed/config or another pool size.
+        to another strategy/repeat/seed/config or another pool size; a config that differs only in
+        `RESUMABLE_LOOP_KEYS` or ``workers`` is the same run, and the ledger records the new one.
         """
         want = {
             "strategy": strategy,
@@ -143,7 +169,11 @@ class Ledger:
         with self.transaction() as con:
             have = dict(con.execute("SELECT key, value FROM config").fetchall())
             if have:
-                diff = [k for k in want if have.get(k) != want[k]]
+                diff = [k for k in want if k != "config" and have.get(k) != want[k]]
+                if have.get("config") != want["config"] and _comparable(have.get("config")) != _comparable(
+                    want["config"]
+                ):
+                    diff.append("config")
                 if diff:
                     detail = "; ".join(
                         f"{k}: ledger {have.get(k)!r:.200} vs now {want[k]!r:.200}" for k in diff
@@ -155,6 +185,8 @@ class Ledger:
                 n = con.execute("SELECT COUNT(*) FROM pool").fetchone()[0]
                 if n != n_pool:
                     raise ValueError(f"{self.path}: ledger has {n} pool samples, the pool store {n_pool}")
+                if have.get("config") != want["config"]:  # resumed with other resumable settings: record them
+                    con.execute("UPDATE config SET value = ? WHERE key = 'config'", (want["config"],))
                 return False
             con.executemany("INSERT INTO config (key, value) VALUES (?, ?)", list(want.items()))
             if pool_labels is not None:

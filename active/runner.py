@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from active.config import ActiveConfig, consistent, to_dict
+from active.ledger import RESUMABLE_LOOP_KEYS, comparable_config
 from active.loop import ActiveRun, ledger_path
 from active.queries import parse_strategy
 
@@ -91,14 +92,16 @@ def _changed_sections(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 def config_changes(run_dir: str | Path, cfg: ActiveConfig) -> list[str]:
     """Sections in which ``RUN/run.json``'s config differs from `cfg` resolved for that run (its class count
-    and setting), i.e. why resuming RUN with `cfg` would be refused; [] without a run.json."""
+    and setting), ``workers`` and `RESUMABLE_LOOP_KEYS` aside, i.e. why resuming RUN with `cfg` would be
+    refused; [] without a run.json."""
     rj = Path(run_dir) / "run.json"
     if not rj.is_file():
         return []
     old = json.loads(rj.read_text())
     have = old.get("config", {})
     resolved = consistent(cfg, num_classes=have.get("net", {}).get("num_classes"), setting=old.get("setting"))
-    return _changed_sections(have, json.loads(json.dumps(to_dict(resolved), default=_json_default)))
+    now = json.loads(json.dumps(to_dict(resolved), default=_json_default))
+    return _changed_sections(comparable_config(have), comparable_config(now))
 
 
 def build_stores(
@@ -530,11 +533,13 @@ def prepare_run(
     cfg = consistent(cfg, num_classes=len(pool.class_names), setting=setting)
     cfg_dict = json.loads(json.dumps(to_dict(cfg), default=_json_default))
     if old is not None:
-        diff = _changed_sections(old.get("config", {}), cfg_dict)
+        diff = _changed_sections(comparable_config(old.get("config", {})), comparable_config(cfg_dict))
         if diff:
             raise ValueError(
                 f"{rj}: the run was made with another config (sections {diff}); use a new RUN "
-                "or the same --profile/--set"
+                "or the same --profile/--set (only workers and "
+                + ", ".join(f"loop.{k}" for k in RESUMABLE_LOOP_KEYS)
+                + " may change on a resume)"
             )
         strategies = list(dict.fromkeys([*old["strategies"], *strategies]))
         repeats = max(int(old["repeats"]), int(repeats))

@@ -23,6 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from active.ledger import RESUMABLE_LOOP_KEYS, comparable_config
+
 STRATEGY_ORDER: tuple[str, ...] = (
     "random",
     "softmax-entropy",
@@ -351,22 +353,6 @@ def load_run(run_dir: Path | str) -> Run:
     )
 
 
-#: loop settings that only say how far a run goes; runs that differ in nothing else can extend each other.
-_LENGTH_KEYS = ("steps", "target_accuracy")
-#: settings that say how a run is executed, not what it computes (the agreement note checks the rest).
-_EXECUTION_KEYS = ("full_reference", "keep_checkpoints")
-
-
-def _comparable_config(config: dict[str, Any]) -> dict[str, Any]:
-    cfg = json.loads(json.dumps(config))
-    cfg.pop("workers", None)
-    loop = cfg.get("loop")
-    if isinstance(loop, dict):
-        for k in _LENGTH_KEYS + _EXECUTION_KEYS:
-            loop.pop(k, None)
-    return cfg
-
-
 def extend_run(run: Run, other: Run) -> Run:
     """``run`` with the longer ledgers of ``other``: a run of the same stores and config that only differs
     in ``loop.steps`` / ``loop.target_accuracy`` (e.g. the Baseline run on for more steps, so that Table I
@@ -384,13 +370,13 @@ def extend_run(run: Run, other: Run) -> Run:
             raise ValueError(f"{other.path}: its {key} store is {b!r}, not {a!r} as in {run.path}")
     if run.setting != other.setting:
         raise ValueError(f"{other.path}: setting {other.setting!r}, not {run.setting!r} as in {run.path}")
-    ca = _comparable_config(run.info.get("config") or {})
-    cb = _comparable_config(other.info.get("config") or {})
+    ca = comparable_config(run.info.get("config") or {})
+    cb = comparable_config(other.info.get("config") or {})
     if ca != cb:
         diff = sorted(k for k in set(ca) | set(cb) if ca.get(k) != cb.get(k))
         raise ValueError(
             f"{other.path}: made with another config (sections {diff}) than {run.path}; only workers and "
-            + ", ".join(f"loop.{k}" for k in _LENGTH_KEYS + _EXECUTION_KEYS)
+            + ", ".join(f"loop.{k}" for k in RESUMABLE_LOOP_KEYS)
             + " may differ"
         )
     ledgers = {s: list(group) for s, group in run.ledgers.items()}

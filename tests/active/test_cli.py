@@ -56,6 +56,13 @@ def test_grid_runs_and_resumes(tmp_path, tiny_stores):
             assert [x["finished_at"] + x["checkpoint_sha"] for x in led.steps()] == v
     # another config for this run is refused
     assert main([*argv, "--set", "loop.query_size=3"]) == 1
+    # more steps are not another config: the same run goes on from where it stopped
+    assert main([*argv, "--set", "loop.steps=3"]) == 0
+    assert json.loads((run / "run.json").read_text())["config"]["loop"]["steps"] == 3
+    for (s, r), v in shas.items():
+        with Ledger(ledger_path(run, s, r)) as led:
+            assert led.finished_steps() == [0, 1, 2, 3]
+            assert [x["finished_at"] + x["checkpoint_sha"] for x in led.steps()][:3] == v
 
 
 def test_people_in_the_loop_round_trip(tmp_path, tiny_stores):

@@ -90,6 +90,31 @@ def test_resume_is_a_no_op_when_done_and_continues_when_extended(tmp_path, opene
     assert again.run() == 1
     assert again.ledger.steps() == rows  # nothing redone
     again.close()
+    # more steps on a finished run: the finished steps stay as they are, the loop goes on, the ledger records
+    # the new length, and the result is the one a run made with that length from the start has
+    more = ActiveRun(
+        tmp_path, "softmax-entropy", 1, tiny_config(steps=2), opened["pool"], opened["val"], opened["test"]
+    )
+    assert more.run() == 2
+    longer = more.ledger.steps()
+    assert longer[:2] == rows and [r["step"] for r in longer] == [0, 1, 2]
+    assert json.loads(more.ledger.config()["config"])["loop"]["steps"] == 2
+    labelled = more.ledger.labelled()
+    more.close()
+    fresh = ActiveRun(
+        tmp_path / "fresh",
+        "softmax-entropy",
+        1,
+        tiny_config(steps=2),
+        opened["pool"],
+        opened["val"],
+        opened["test"],
+    )
+    fresh.run()
+    for a, b in zip(fresh.ledger.labelled(), labelled):
+        np.testing.assert_array_equal(a, b)
+    assert [r["accuracy"] for r in fresh.ledger.steps()] == [r["accuracy"] for r in longer]
+    fresh.close()
     # another config for the same ledger is refused, naming the difference
     with pytest.raises(ValueError, match="another run"):
         ActiveRun(
