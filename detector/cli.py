@@ -110,7 +110,9 @@ def load_profile(profile: str | None, overrides: Sequence[str]) -> dict[str, dic
 
 
 def configure_train(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("store", help="training sample store (frustal extract)")
+    parser.add_argument(
+        "store", nargs="+", help="training sample store(s) (frustal extract); several are trained on together"
+    )
     parser.add_argument("--val", required=True, help="validation store (early stopping)")
     parser.add_argument("--test", required=True, help="test store (reported metrics)")
     parser.add_argument("--out", required=True, help="checkpoint path to write (e.g. run/full.pt)")
@@ -154,10 +156,12 @@ def run_train(args: argparse.Namespace) -> int:
     from detector.model import NetConfig
     from detector.train import TrainConfig, train_network
     from frustal import __version__
-    from frustum.store import open_store
+    from frustum.store import concat_stores, open_store
     from kitti.config import from_dict
 
-    stores = {"train": open_store(args.store), "val": open_store(args.val), "test": open_store(args.test)}
+    train_paths = [args.store] if isinstance(args.store, str) else list(args.store)
+    train = concat_stores([open_store(p) for p in train_paths])
+    stores = {"train": train, "val": open_store(args.val), "test": open_store(args.test)}
     _check_compatible(stores)
     tr, va, te = stores["train"], stores["val"], stores["test"]
     prof = load_profile(args.profile, args.overrides)
@@ -174,7 +178,7 @@ def run_train(args: argparse.Namespace) -> int:
     net_cfg = from_dict(NetConfig, net_kw, "net")
     train_cfg = from_dict(TrainConfig, prof["train"], "train")
     print(
-        f"train {len(tr)} samples ({tr.path}), val {len(va)}, test {len(te)}; S={tr.size}, "
+        f"train {len(tr)} samples ({', '.join(train_paths)}), val {len(va)}, test {len(te)}; S={tr.size}, "
         f"classes {list(tr.class_names)}"
     )
     print(f"net {net_cfg}\ntrain {train_cfg}", flush=True)
@@ -197,7 +201,7 @@ def run_train(args: argparse.Namespace) -> int:
             "context": tr.meta.get("context", 5),
             "depth_max": tr.normalisers.get("depth_max", 80.0),
         },
-        "train_store": str(tr.path),
+        "train_store": train_paths[0] if len(train_paths) == 1 else train_paths,
         "n_train": len(tr),
         "seed": args.seed,
         "train_config": hist["config"],
@@ -209,7 +213,10 @@ def run_train(args: argparse.Namespace) -> int:
         "history": {k: v for k, v in hist.items() if k != "config"},
         "net_config": net_kw,
         "train_config": hist["config"],
-        "stores": {k: str(s.path) for k, s in stores.items()},
+        "stores": {
+            **{k: str(s.path) for k, s in stores.items()},
+            "train": train_paths[0] if len(train_paths) == 1 else train_paths,
+        },
         "command": "frustal train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
         if sys.argv and Path(sys.argv[0]).name == "frustal"
         else None,

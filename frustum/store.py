@@ -106,6 +106,35 @@ class SampleStore:
         )
 
 
+def concat_stores(stores: Sequence[SampleStore]) -> SampleStore:
+    """The samples of several stores one after another, loaded into memory (e.g. a store of ground-truth
+    boxes and one of jittered boxes, trained on together). They must share the classes, the map size and
+    the normalisers (a ValueError naming the store that differs); meta is the first one's, with
+    ``"concatenated"``: the folders in order. One store is returned as it is."""
+    stores = list(stores)
+    if not stores:
+        raise ValueError("concat_stores: no store given")
+    if len(stores) == 1:
+        return stores[0]
+    ref = stores[0]
+    for st in stores[1:]:
+        for what, a, b in (
+            ("classes", list(st.class_names), list(ref.class_names)),
+            ("map size", st.size, ref.size),
+            ("normalisers", st.normalisers, ref.normalisers),
+        ):
+            if a != b:
+                raise ValueError(f"store {st.path}: {what} {a} differ from those of store {ref.path} ({b})")
+    return SampleStore(
+        maps=np.concatenate([np.asarray(st.maps) for st in stores]),
+        targets=np.concatenate([st.targets for st in stores]),
+        labels=np.concatenate([st.labels for st in stores]),
+        table=np.concatenate([st.table for st in stores]),
+        meta={**ref.meta, "concatenated": [str(st.path) for st in stores]},
+        path=None,
+    )
+
+
 def open_store(path: str | Path) -> SampleStore:
     """Open a store folder (maps memory-mapped). A missing folder or file, or arrays whose lengths
     or shapes disagree with each other or with meta.json, is a ValueError / FileNotFoundError naming

@@ -266,3 +266,34 @@ def test_detect_pretrained_uses_the_second_setting_network(kitti_sample, tmp_pat
         want = o["gt_class"] if o["gt_class"] in ("Small Vehicle", "Human") else "Background"
         assert o["expected_class"] == want
         assert o["correct"] == (o["pred_class"] == want)
+
+
+def test_train_on_several_stores(tiny_stores, tmp_path):
+    """Several training stores are trained on together (e.g. tight and jittered boxes); the metrics name
+    them all; a store with other normalisers is refused by name."""
+    import json as _json
+
+    from frustum.store import concat_stores, open_store
+    from tests.detector.conftest import write_tiny_store
+
+    s = tiny_stores
+    more = write_tiny_store(tmp_path / "more", 30, seed=5)
+    both = concat_stores([open_store(s["train"]), open_store(more)])
+    assert len(both) == 90 and both.meta["concatenated"] == [str(s["train"]), str(more)]
+    np.testing.assert_array_equal(both.labels[60:], open_store(more).labels)
+    out = tmp_path / "two.pt"
+    argv = ["train", str(s["train"]), str(more), "--val", str(s["val"]), "--test", str(s["test"]),
+            "--out", str(out), "--epochs", "1", "--batch-size", "16", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    m = _json.loads(out.with_name("two.metrics.json").read_text())
+    assert m["stores"]["train"] == [str(s["train"]), str(more)]
+    _, meta = load_checkpoint(out)
+    assert meta["n_train"] == 90
+    odd = tmp_path / "odd"
+    write_tiny_store(odd, 10, seed=6)
+    mj = odd / "meta.json"
+    doc = _json.loads(mj.read_text())
+    doc["normalisers"]["d_max"] = 70.0
+    mj.write_text(_json.dumps(doc))
+    with pytest.raises(ValueError, match=r"odd: normalisers"):
+        concat_stores([open_store(s["train"]), open_store(odd)])
