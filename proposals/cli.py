@@ -60,16 +60,21 @@ def configure_recall(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="all", help="ImageSets name, split file, or 'all' (default)")
     parser.add_argument("--iou", type=float, default=0.5, help="IoU for a match (default 0.5)")
     parser.add_argument("--json", type=Path, default=None, help="also write the table as JSON here")
+    parser.add_argument(
+        "--breakdown", action="store_true", help="also recall by box height, occlusion and KITTI type"
+    )
 
 
 def run_recall(args: argparse.Namespace) -> int:
     """Print the Table II recall table of a source on a labelled split."""
-    from proposals.recall import format_table, source_recall
+    from proposals.recall import format_breakdown, format_table, source_recall
 
     if not 0.0 < args.iou <= 1.0:
         raise ValueError(f"--iou must be in (0, 1], got {args.iou}")
     result = source_recall(args.data, args.proposals, args.split, iou=args.iou)
     print(format_table(result))
+    if args.breakdown:
+        print("\n" + format_breakdown(result))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

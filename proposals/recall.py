@@ -13,6 +13,9 @@ For every labelled object (DontCare excluded) and every proposal of a frame, wit
   evaluation does. Matching is by best IoU, not one-to-one (duplicates each count).
 - ``by_difficulty``: KITTI's cumulative levels over objects: Easy (difficulty 0), Moderate (0-1), Hard
   (0-2); objects outside all levels count only in the class totals.
+- ``by_height`` (2D box height in pixels: `HEIGHT_BINS`, KITTI's 25 and 40 px thresholds and 80) and
+  ``by_occlusion`` (KITTI's occlusion 0-3) per class, and ``types``: the same object statistics per KITTI
+  type (Car, Van, Pedestrian, ...), where a detector's misses are; ``frustal recall --breakdown`` prints them.
 
 `evaluate_recall` returns the JSON document of ``frustal recall --json``:
 ``{"iou", "source", "split", "n_frames", "classes": {name: {...}}, "overall": {...}}``.
@@ -27,6 +30,14 @@ import numpy as np
 
 from kitti import DIFFICULTY_NAMES, PAPER_CLASSES, Boxes2D, Labels
 
+#: 2D box height bins (pixels) of ``by_height``: KITTI's 25 px (Moderate/Hard) and 40 px (Easy) limits, 80.
+HEIGHT_BINS: dict[str, tuple[float, float]] = {
+    "<25": (0.0, 25.0),
+    "25-40": (25.0, 40.0),
+    "40-80": (40.0, 80.0),
+    ">=80": (80.0, float("inf")),
+}
+
 
 @dataclass
 class RecallAccumulator:
@@ -37,6 +48,9 @@ class RecallAccumulator:
     gt_difficulty: list[np.ndarray] = field(default_factory=list)
     gt_best: list[np.ndarray] = field(default_factory=list)
     gt_best_same: list[np.ndarray] = field(default_factory=list)
+    gt_type: list[np.ndarray] = field(default_factory=list)
+    gt_height: list[np.ndarray] = field(default_factory=list)
+    gt_occlusion: list[np.ndarray] = field(default_factory=list)
     p_class: list[np.ndarray] = field(default_factory=list)
     p_best: list[np.ndarray] = field(default_factory=list)
     p_best_same: list[np.ndarray] = field(default_factory=list)
@@ -55,6 +69,9 @@ class RecallAccumulator:
         self.gt_difficulty.append(labels.difficulty)
         self.gt_best.append(iou.max(axis=1) if n else np.zeros(m))
         self.gt_best_same.append(np.where(same, iou, 0).max(axis=1) if n else np.zeros(m))
+        self.gt_type.append(np.asarray(labels.type, dtype=object).reshape(-1))
+        self.gt_height.append(np.asarray(labels.box2d[:, 3] - labels.box2d[:, 1], dtype=np.float64))
+        self.gt_occlusion.append(np.asarray(labels.occlusion, dtype=np.int64).reshape(-1))
         p_best = iou.max(axis=0) if m else np.zeros(n)
         self.p_class.append(boxes.classes)
         self.p_best.append(p_best)
@@ -69,6 +86,8 @@ class RecallAccumulator:
         cat = lambda xs, dt=np.float64: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
         g_cls, g_diff = cat(self.gt_class, np.int64), cat(self.gt_difficulty, np.int64)
         g_best, g_same = cat(self.gt_best), cat(self.gt_best_same)
+        g_type = np.concatenate(self.gt_type) if self.gt_type else np.zeros(0, object)
+        g_h, g_occ = cat(self.gt_height), cat(self.gt_occlusion, np.int64)
         p_cls, p_best, p_same = cat(self.p_class, np.int64), cat(self.p_best), cat(self.p_best_same)
         p_ign = cat(self.p_ignored, bool)
         thr = self.iou
@@ -102,7 +121,16 @@ class RecallAccumulator:
             gm, pm = g_cls == c, p_cls == c
             if not gm.any() and not pm.any():
                 continue
-            classes[name] = {**gt_stats(gm), **p_stats(pm), "by_difficulty": by_difficulty(gm)}
+            classes[name] = {
+                **gt_stats(gm),
+                **p_stats(pm),
+                "by_difficulty": by_difficulty(gm),
+                "by_height": {
+                    b: gt_stats(gm & (g_h >= lo) & (g_h < hi)) for b, (lo, hi) in HEIGHT_BINS.items()
+                },
+                "by_occlusion": {str(o): gt_stats(gm & (g_occ == o)) for o in range(4)},
+            }
+        types = {str(t): gt_stats(g_type == t) for t in sorted(set(g_type.tolist()))}
         every_g, every_p = np.ones(len(g_cls), bool), np.ones(len(p_cls), bool)
         overall = {**gt_stats(every_g), **p_stats(every_p), "by_difficulty": by_difficulty(every_g)}
         return {
@@ -112,6 +140,7 @@ class RecallAccumulator:
             "n_frames": self.n_frames,
             "classes": classes,
             "overall": overall,
+            "types": types,
         }
 
 
@@ -177,4 +206,30 @@ def format_table(result: dict) -> str:
         "recall per difficulty: KITTI's cumulative levels (Moderate includes Easy); "
         "rec_cls/prec_cls: class must match"
     )
+    return "\n".join(lines)
+
+
+def format_breakdown(result: dict) -> str:
+    """Where the objects without a proposal are: recall (and n_gt) per class by 2D box height and by
+    occlusion, then per KITTI type."""
+    hb, oc = list(HEIGHT_BINS), [str(o) for o in range(4)]
+
+    def cell(r: dict) -> str:
+        return f"{_f(r['recall']):>5} ({r['n_gt']:>4})"
+
+    head = f"{'class':<14} | " + " ".join(f"{'h ' + b:>12}" for b in hb) + " | "
+    head += " ".join(f"{'occ ' + o:>12}" for o in oc)
+    lines = ["recall (n_gt) by 2D box height in pixels and by KITTI occlusion", head, "-" * len(head)]
+    for name, r in result["classes"].items():
+        if "by_height" not in r or not r["n_gt"]:
+            continue
+        lines.append(
+            f"{name:<14} | "
+            + " ".join(f"{cell(r['by_height'][b]):>12}" for b in hb)
+            + " | "
+            + " ".join(f"{cell(r['by_occlusion'][o]):>12}" for o in oc)
+        )
+    lines += ["", f"{'KITTI type':<15} {'n_gt':>6} {'recall':>7} {'mBestIoU':>8}"]
+    for t, r in result.get("types", {}).items():
+        lines.append(f"{t:<15} {r['n_gt']:>6} {_f(r['recall']):>7} {_f(r['mean_best_iou']):>8}")
     return "\n".join(lines)

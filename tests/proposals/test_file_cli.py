@@ -13,7 +13,7 @@ import proposals
 from frustal.cli import main
 from kitti import PAPER_CLASSES, Boxes2D, Frame
 from proposals.filesource import read_rgb_detections
-from proposals.recall import evaluate_recall
+from proposals.recall import HEIGHT_BINS, evaluate_recall
 
 
 def _frame(fid: str) -> Frame:
@@ -113,6 +113,20 @@ def test_recall_counts_misses_and_false_positives(kitti_sample, capsys) -> None:
     assert r["overall"]["precision"] == pytest.approx((n - 1) / (n + 1))
     empty = evaluate_recall([(labels, Boxes2D.empty())])
     assert empty["overall"]["recall"] == 0.0 and empty["overall"]["precision"] is None
+    # the breakdown puts the miss where it is: its KITTI type, its height bin, its occlusion
+    t0, h0, o0 = labels.type[0], gt[0, 3] - gt[0, 1], int(labels.occlusion[0])
+    c0 = r["classes"][labels.paper_classes[0]]
+    hbin = next(b for b, (lo, hi) in HEIGHT_BINS.items() if lo <= h0 < hi)
+    same_type = sum(t == t0 for t in labels.type)
+    assert r["types"][t0]["n_gt"] == same_type
+    assert r["types"][t0]["recall"] == pytest.approx((same_type - 1) / same_type)
+    assert c0["by_height"][hbin]["recall"] < 1.0 and c0["by_occlusion"][str(o0)]["recall"] < 1.0
+    for c in r["classes"].values():
+        assert sum(v["n_gt"] for v in c["by_height"].values()) == c["n_gt"]
+        assert sum(v["n_gt"] for v in c["by_occlusion"].values()) <= c["n_gt"]  # occlusion -1 counts nowhere
+    assert main(["recall", str(kitti_sample), "--proposals", "gt", "--breakdown"]) == 0
+    out = capsys.readouterr().out
+    assert "by 2D box height" in out and "Pedestrian" in out
 
 
 def test_propose_pretrained_end_to_end(kitti_sample, tmp_path) -> None:
