@@ -18,8 +18,8 @@ classes:
 class_map:
   Small Vehicle: Small Vehicle
   Human: Human
-score_threshold: 0.15
-nms_threshold: 0.5
+score_threshold: 0.1
+nms_threshold: 0.6
 max_detections: 100
 provenance:
   how: frustal train-proposer, once per stage below (each stage continues from the previous model.pt with
@@ -185,5 +185,43 @@ provenance:
     command: frustal train-proposer /work/synth7481 /tmp/det/synth1000 --split train --out /work/data_det/run4
       --init /work/data_det/run2/model.pt --minutes 45 --lr 1e-3 --box-weight 5 --threads 1 --batch-size
       8
+  - datasets:
+    - root: /work/synth7481
+      split: train
+      frames: 3740
+      ids_sha1: 0009a514b9f2
+      first_last:
+      - '000002'
+      - 007478
+      synth: null
+    train_config:
+      minutes: 75.0
+      epochs: 1000
+      batch_size: 8
+      lr: 0.001
+      weight_decay: 0.0001
+      warmup_iters: 100
+      seed: 0
+      threads: 1
+      scale_range:
+      - 0.7
+      - 1.4
+      flip: true
+      colour: true
+      min_box_px: 2.0
+      crop_width: 320
+      box_weight: 5.0
+      checkpoint_minutes: 5.0
+      extra: {}
+    iterations: 8783
+    epochs: 19
+    train_seconds: 4500.2
+    objects:
+      Small Vehicle: 17496
+      Human: 3713
+    final_loss: 1.405452374740297
+    init: /work/data_det/run4/model.pt
+    command: frustal train-proposer /work/synth7481 --split train --out /work/data_det/run5 --init /work/data_det/run4/model.pt
+      --minutes 75 --lr 1e-3 --box-weight 5 --threads 1 --batch-size 8 --score-threshold 0.15
   torch: 2.13.0+cpu
-  created: '2026-12-13T20:15:28Z'
+  created: '2026-12-14T00:50:54Z'
