@@ -161,6 +161,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     train_paths = [args.store] if isinstance(args.store, str) else list(args.store)
     train = concat_stores([open_store(p) for p in train_paths])
+    train_record = train_paths[0] if len(train_paths) == 1 else train_paths  # a path, or the list of them
     stores = {"train": train, "val": open_store(args.val), "test": open_store(args.test)}
     _check_compatible(stores)
     tr, va, te = stores["train"], stores["val"], stores["test"]
@@ -201,7 +202,7 @@ def run_train(args: argparse.Namespace) -> int:
             "context": tr.meta.get("context", 5),
             "depth_max": tr.normalisers.get("depth_max", 80.0),
         },
-        "train_store": train_paths[0] if len(train_paths) == 1 else train_paths,
+        "train_store": train_record,
         "n_train": len(tr),
         "seed": args.seed,
         "train_config": hist["config"],
@@ -213,10 +214,7 @@ def run_train(args: argparse.Namespace) -> int:
         "history": {k: v for k, v in hist.items() if k != "config"},
         "net_config": net_kw,
         "train_config": hist["config"],
-        "stores": {
-            **{k: str(s.path) for k, s in stores.items()},
-            "train": train_paths[0] if len(train_paths) == 1 else train_paths,
-        },
+        "stores": {**{k: str(s.path) for k, s in stores.items()}, "train": train_record},
         "command": "frustal train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
         if sys.argv and Path(sys.argv[0]).name == "frustal"
         else None,
