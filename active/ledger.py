@@ -170,9 +170,7 @@ class Ledger:
             have = dict(con.execute("SELECT key, value FROM config").fetchall())
             if have:
                 diff = [k for k in want if k != "config" and have.get(k) != want[k]]
-                if have.get("config") != want["config"] and _comparable(have.get("config")) != _comparable(
-                    want["config"]
-                ):
+                if _comparable(have.get("config")) != _comparable(want["config"]):
                     diff.append("config")
                 if diff:
                     detail = "; ".join(

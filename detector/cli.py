@@ -159,7 +159,7 @@ def run_train(args: argparse.Namespace) -> int:
     from frustum.store import concat_stores, open_store
     from kitti.config import from_dict
 
-    train_paths = [args.store] if isinstance(args.store, str) else list(args.store)
+    train_paths = list(args.store)  # nargs='+': always a list
     train = concat_stores([open_store(p) for p in train_paths])
     train_record = train_paths[0] if len(train_paths) == 1 else train_paths  # a path, or the list of them
     stores = {"train": train, "val": open_store(args.val), "test": open_store(args.test)}
