@@ -7,7 +7,7 @@ Spec: ``pretrained`` (frustal's own detector, ``proposals/models/frustal_det.yam
 
     model: yolov8n.onnx          # weights, relative to the card's folder (ONNX, Caffe, Darknet, TF ...)
     config: null                 # optional second file for cv2.dnn.readNet (prototxt, .cfg, .pbtxt)
-    decoder: yolov8              # yolov8 | yolov5 | ssd | frustal (the registry `DECODERS`)
+    decoder: yolov8              # yolov8 | yolov5 | ssd | frustal | frustal_dense (`DECODERS`)
     input_size: [640, 640]       # network input [w, h] in pixels
     resize: letterbox            # letterbox (aspect kept, centred, padded) | stretch
     scale: 0.00392156862745098   # blob = scale * (pixel - mean)
@@ -36,6 +36,10 @@ paper class with ``cv2.dnn.NMSBoxes``.
   stride input_w/W x input_h/H: C class heatmaps (probabilities, after a sigmoid), then the distances
   l, t, r, b in input pixels from the cell centre to the box sides. Peaks are the cells that are the
   maximum of their 3x3 neighbourhood (CenterNet), so few boxes reach NMS.
+- ``frustal_dense``: the same output, but every cell above the score threshold gives a box and NMS
+  alone chooses among them. The network regresses a box at every cell near an object's centre (see
+  `proposals.train`), and for a partly hidden person the best box is often not at the heatmap's peak:
+  on frustal's development sets this finds more objects at a similar number of boxes a frame.
 """
 
 from __future__ import annotations
@@ -247,8 +251,7 @@ def decode_ssd(outputs: list[np.ndarray], card: ModelCard) -> Decoded:
     return xyxy, rows[ok, 2].astype(np.float64), cls[ok]
 
 
-@register_decoder("frustal")
-def decode_frustal(outputs: list[np.ndarray], card: ModelCard) -> Decoded:
+def _frustal_boxes(outputs: list[np.ndarray], card: ModelCard, peaks_only: bool) -> Decoded:
     import cv2
 
     out = outputs[0]
@@ -262,15 +265,29 @@ def decode_frustal(outputs: list[np.ndarray], card: ModelCard) -> Decoded:
     xyxy, scores, classes = [], [], []
     for k in range(c):
         hk = np.ascontiguousarray(heat[k], dtype=np.float32)
-        # a peak is its 3x3 neighbourhood's maximum and above the threshold (CenterNet's max-pool NMS)
-        peaks = (hk >= cv2.dilate(hk, kernel)) & (hk >= card.score_threshold)
-        iy, ix = np.nonzero(peaks)
+        keep = hk >= card.score_threshold
+        if peaks_only:
+            # a peak is its 3x3 neighbourhood's maximum (CenterNet's max-pool NMS)
+            keep &= hk >= cv2.dilate(hk, kernel)
+        iy, ix = np.nonzero(keep)
         cx, cy = (ix + 0.5) * sx, (iy + 0.5) * sy
         l, t, r, b = (ltrb[j, iy, ix] for j in range(4))
         xyxy.append(np.stack([cx - l, cy - t, cx + r, cy + b], axis=1))
         scores.append(hk[iy, ix])
         classes.append(np.full(len(iy), k, dtype=np.int64))
     return np.concatenate(xyxy), np.concatenate(scores).astype(np.float64), np.concatenate(classes)
+
+
+@register_decoder("frustal")
+def decode_frustal(outputs: list[np.ndarray], card: ModelCard) -> Decoded:
+    """Heatmap peaks (3x3 maxima) above the score threshold, one box each."""
+    return _frustal_boxes(outputs, card, peaks_only=True)
+
+
+@register_decoder("frustal_dense")
+def decode_frustal_dense(outputs: list[np.ndarray], card: ModelCard) -> Decoded:
+    """Every cell above the score threshold, one box each (NMS chooses)."""
+    return _frustal_boxes(outputs, card, peaks_only=False)
 
 
 # ----------------------------------------------------------------------------------------------------

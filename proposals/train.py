@@ -561,7 +561,7 @@ def write_card(path: Path, model_file: str, cfg: DetConfig, score_threshold: flo
     card = {
         "name": "frustal_det",
         "model": model_file,
-        "decoder": "frustal",
+        "decoder": "frustal_dense",
         "input_size": list(cfg.input_size),
         "resize": "letterbox",
         "pad_value": PAD_VALUE,
@@ -571,7 +571,7 @@ def write_card(path: Path, model_file: str, cfg: DetConfig, score_threshold: flo
         "classes": list(cfg.classes),
         "class_map": {c: c for c in cfg.classes},
         "score_threshold": float(score_threshold),
-        "nms_threshold": 0.5,
+        "nms_threshold": 0.7,  # the dense decoder's boxes: see proposals/models/README.md
         "max_detections": 100,
         "provenance": provenance,
     }

@@ -1,6 +1,6 @@
 name: frustal_det
 model: frustal_det.onnx
-decoder: frustal
+decoder: frustal_dense
 input_size:
 - 640
 - 192
@@ -18,8 +18,8 @@ classes:
 class_map:
   Small Vehicle: Small Vehicle
   Human: Human
-score_threshold: 0.1
-nms_threshold: 0.6
+score_threshold: 0.13
+nms_threshold: 0.7
 max_detections: 100
 provenance:
   how: frustal train-proposer, once per stage below (each stage continues from the previous model.pt with

@@ -164,6 +164,36 @@ def test_frustal_decoder_peaks(tmp_path) -> None:
     _check(src.detect(np.zeros((image_wh[1], image_wh[0], 3), np.uint8)), expected)
 
 
+@pytest.mark.parametrize("decoder", ["frustal", "frustal_dense"])
+def test_frustal_dense_decoder_keeps_off_peak_boxes(tmp_path, decoder) -> None:
+    """A person's peak cell regresses a poor box; a weaker neighbour regresses a different one. The
+    peak decoder keeps only the peak's box; the dense one keeps both (their IoU is under the NMS
+    threshold) and drops a third cell whose box duplicates the peak's."""
+    input_wh, image_wh = (640, 192), (1242, 375)
+    c, gh, gw = len(CLASSES), 48, 160
+    t = input_transform(image_wh, input_wh, "letterbox")
+    iy, ix = 25, 100
+    cells = [  # (dy, dx, score, box in image px)
+        (0, 0, 0.8, (700.0, 150.0, 760.0, 230.0)),  # the peak: the visible upper body
+        (1, 0, 0.6, (700.0, 150.0, 760.0, 300.0)),  # the whole (amodal) person: IoU 0.53 with the peak
+        (0, 1, 0.5, (702.0, 151.0, 761.0, 231.0)),  # a duplicate of the peak's box: NMS removes it
+    ]
+    out = np.zeros((1, c + 4, gh, gw))
+    for dy, dx, score, box in cells:
+        y, x = iy + dy, ix + dx
+        cx, cy = (x + 0.5) * 4, (y + 0.5) * 4
+        b = t.to_input(np.array([box]))[0]
+        out[0, 0, y, x] = score  # person
+        out[0, c:, y, x] = [cx - b[0], cy - b[1], b[2] - cx, b[3] - cy]
+    model = _export(tmp_path, out, input_wh)
+    src = DnnSource(_card(tmp_path, model, decoder, input_wh, "letterbox", nms_threshold=0.6))
+    got = src.detect(np.zeros((image_wh[1], image_wh[0], 3), np.uint8))
+    expected = [(0, *cells[0][2:3], *cells[0][3])]
+    if decoder == "frustal_dense":
+        expected.append((0, *cells[1][2:3], *cells[1][3]))
+    _check(got, expected)
+
+
 def test_blob_channels_scale_and_mean(tmp_path) -> None:
     model = _export(tmp_path, _layout("yolov8", KNOWN, (64, 32), (64, 32), "stretch"), (64, 32))
     img = np.zeros((32, 64, 3), np.uint8)
@@ -227,7 +257,7 @@ def test_default_detector_card_and_model(kitti_sample) -> None:
     from proposals.dnn import DEFAULT_CARD
 
     card = load_card(DEFAULT_CARD)
-    assert card.decoder == "frustal" and {"Small Vehicle", "Human"} <= set(card.class_map.values())
+    assert card.decoder == "frustal_dense" and {"Small Vehicle", "Human"} <= set(card.class_map.values())
     assert card.model.stat().st_size <= 10e6
     assert card.provenance["stages"], "the card records how the weights were made"
     ds = kitti.KittiDataset(kitti_sample)
