@@ -62,6 +62,11 @@ class TrainConfig:
     optimizer: "adam" (L2 decay added to the gradient, as torch's Adam does) or "adamw" (decoupled decay).
     lr_schedule: "constant" or "cosine" (per optimiser step from `lr` down to 0 at the last epoch).
     box_bias_init: start the box output's bias at the training objects' mean t (fresh networks only).
+    intensity_gain, intensity_speckle: augmentation of the intensity channel (channel 1) on the pixels
+    that hold a return, for sim-to-real: each training sample's intensities are multiplied by
+    exp(U(-gain, gain)) and each pixel's by exp(N(0, speckle^2)), then clipped to [0, 1]. A simulated
+    LiDAR's reflectance levels and its smoothness within a material are not a real sensor's, and a
+    network that reads distance from them does not transfer. 0 = off (the default).
     """
 
     epochs: int = 30
@@ -79,6 +84,8 @@ class TrainConfig:
     optimizer: str = "adam"
     lr_schedule: str = "constant"
     box_bias_init: bool = False
+    intensity_gain: float = 0.0
+    intensity_speckle: float = 0.0
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -87,6 +94,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.class_weighting: {self.class_weighting!r} not in none, inverse")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"TrainConfig.optimizer: {self.optimizer!r} not in {', '.join(OPTIMIZERS)}")
+        if self.intensity_gain < 0 or self.intensity_speckle < 0:
+            raise ValueError(f"TrainConfig: intensity_gain and intensity_speckle must be >= 0 ({self})")
         if self.lr_schedule not in LR_SCHEDULES:
             known = ", ".join(LR_SCHEDULES)
             raise ValueError(f"TrainConfig.lr_schedule: {self.lr_schedule!r} not in {known}")
@@ -192,6 +201,22 @@ def _class_weights(labels: torch.Tensor, num_classes: int, mode: str) -> torch.T
     return w
 
 
+def augment_intensity(
+    maps: torch.Tensor, gain: float, speckle: float, generator: torch.Generator
+) -> torch.Tensor:
+    """A copy of a (B,2,S,S) batch with its intensity channel (1) scaled by a per-sample gain
+    exp(U(-gain, gain)) and a per-pixel factor exp(N(0, speckle^2)) where the depth channel (0) holds
+    a return, clipped to [0, 1]. The depth channel and empty pixels are unchanged."""
+    b = maps.shape[0]
+    factor = torch.exp((torch.rand(b, 1, 1, generator=generator) * 2.0 - 1.0) * gain)
+    if speckle > 0:
+        factor = factor * torch.exp(torch.randn(b, *maps.shape[2:], generator=generator) * speckle)
+    out = maps.clone()
+    hit = maps[:, 0] > 0
+    out[:, 1] = torch.where(hit, (maps[:, 1] * factor).clamp(0.0, 1.0), maps[:, 1])
+    return out
+
+
 def train_network(
     train: SampleData,
     val: SampleData | None,
@@ -245,6 +270,7 @@ def train_network(
         opt = opt_cls(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
         cw = _class_weights(tr.labels, net_cfg.num_classes, train_cfg.class_weighting)
         gen = torch.Generator().manual_seed(seed + 7919)  # data order, independent of the init draws
+        aug_gen = torch.Generator().manual_seed(seed + 104729)  # augmentation draws, their own stream
         hist: dict[str, Any] = {"train_loss": [], "val_loss": [], "val_accuracy": [], "val_mse": [], "lr": []}
         best = math.inf
         best_state = None
@@ -268,6 +294,8 @@ def train_network(
             for i in range(0, n, bs):
                 b = perm[i : i + bs]
                 x = tr.maps[b]
+                if train_cfg.intensity_gain > 0 or train_cfg.intensity_speckle > 0:
+                    x = augment_intensity(x, train_cfg.intensity_gain, train_cfg.intensity_speckle, aug_gen)
                 if cl:
                     x = x.contiguous(memory_format=torch.channels_last)
                 logits, box = model(x)

@@ -150,3 +150,38 @@ def test_box_bias_init_starts_at_the_mean_target(tiny):
     assert torch.allclose(m.box_out.bias, torch.from_numpy(targets.mean(0)), atol=1e-6)
     m0, _ = train_network(data, None, cfg, dataclasses.replace(tc, box_bias_init=False), seed=0)
     assert float(m0.box_out.bias.abs().max()) == 0.0
+
+
+def test_intensity_augmentation_touches_only_returns_and_stays_in_range():
+    from detector.train import augment_intensity
+
+    g = torch.Generator().manual_seed(0)
+    maps = torch.zeros(64, 2, 8, 8)
+    maps[:, 0, :4] = 0.3  # returns in the top half only
+    maps[:, 1, :4] = 0.5
+    maps[:, 1, 6] = 0.7  # intensity without a return (not a real map; must stay as it is)
+    out = augment_intensity(maps, gain=0.5, speckle=0.3, generator=g)
+    assert torch.equal(out[:, 0], maps[:, 0])  # depth unchanged
+    assert torch.equal(out[:, 1, 4:], maps[:, 1, 4:])  # empty pixels unchanged
+    hit = out[:, 1, :4]
+    assert float(hit.min()) >= 0.0 and float(hit.max()) <= 1.0
+    # gains vary between samples and speckle within a sample
+    per_sample = hit.mean(dim=(1, 2))
+    assert float(per_sample.std()) > 0.05
+    assert float(hit[0].std()) > 0.05
+    assert torch.equal(maps[:, 1, :4], torch.full((64, 4, 8), 0.5))  # the input is not modified
+
+
+def test_intensity_augmentation_is_deterministic_and_off_by_default(tiny):
+    maps, labels, targets = tiny.make(30)
+    data = tiny.Data(maps, labels, targets)
+    cfg = NetConfig(size=tiny.size)
+    base = TrainConfig(epochs=2, batch_size=8, num_threads=1)
+    aug = dataclasses.replace(base, intensity_gain=0.4, intensity_speckle=0.3)
+    _, h0 = train_network(data, None, cfg, base, seed=1)
+    _, h1 = train_network(data, None, cfg, aug, seed=1)
+    _, h2 = train_network(data, None, cfg, aug, seed=1)
+    assert h1["train_loss"] == h2["train_loss"]
+    assert h1["train_loss"] != h0["train_loss"]
+    with pytest.raises(ValueError, match="intensity_gain"):
+        TrainConfig(intensity_gain=-0.1)
