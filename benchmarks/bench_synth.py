@@ -7,6 +7,8 @@ measured in the same run), CPU seconds per frame and its stages, and bytes per f
 Wall-clock frames/s depend on what else runs on the machine; the CPU seconds per frame (measured in
 the 1-worker run, in-process, and per stage with process_time) do not much, and
 ``cores / cpu_s_per_frame`` is the rate the generator would reach with that many free cores.
+``t_rays`` is the CPU time of Open3D's ray queries alone (LiDAR, camera and shadow rays): the frame rate
+two cores could not exceed even if everything else cost nothing.
 """
 
 from __future__ import annotations
@@ -71,8 +73,10 @@ def main(argv: list[str] | None = None) -> int:
             "cam_shadow",
             "cam_shade",
             "cam_post",
+            "t_rays",
         )
     }
+    rays_per_frame = float(np.mean([s["n_rays"] for s in st]))
     cpu_per_frame = base["cpu_main"] / args.frames  # in-process: generation + writing
     bytes_per_frame = float(np.mean([s["bytes"] for s in st]))
     fps1 = args.frames / base["wall"]
@@ -95,6 +99,10 @@ def main(argv: list[str] | None = None) -> int:
         "triangles_per_frame": int(np.mean([s["n_triangles"] for s in st])),
         "labelled_per_frame": round(float(np.mean([len(s["types"]) for s in st])), 2),
         "stage_seconds_1_worker": {k: round(v, 4) for k, v in stages.items()},
+        # Embree's own share (LiDAR, camera and shadow ray queries): the frame rate 2 cores could not
+        # exceed even if everything else cost nothing
+        "rays_per_frame": int(rays_per_frame),
+        "fps_bound_ray_queries_2_cores": round(2 / stages["t_rays"], 2),
         "load_average_1min": round(load, 2),
         "cpu_count": os.cpu_count(),
         "python": sys.version.split()[0],
@@ -107,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'CPU s / frame (1 worker)':<28}{cpu_per_frame:>14.3f}")
     print(f"{'frames/s if 2 cores free':<28}{2 / cpu_per_frame:>14.2f}")
     print(f"{'bytes / frame':<28}{bytes_per_frame:>14.0f}")
+    print(f"{'ray queries / frame':<28}{rays_per_frame:>14.0f}")
+    print(f"{'frames/s bound, rays only':<28}{2 / stages['t_rays']:>14.2f}")
     print(f"{'load average (1 min)':<28}{load:>14.2f}")
     for k, v in stages.items():
         print(f"  {k:<26}{v:>14.3f}")

@@ -80,6 +80,7 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
     scene.add_triangles(
         o3d.core.Tensor(verts_velo.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32))
     )
+    scene = _TimedScene(scene)
     t1 = time.process_time()
     points, _inst = scan(scene, mesh, fr.T_W_from_velo, layout.road, rng, tex_seed, cfg.lidar)
     t2 = time.process_time()
@@ -105,11 +106,36 @@ def generate_frame(seed: int, index: int, cfg: SynthConfig = SynthConfig()) -> S
         t_lidar=t2 - t1,
         t_camera=t3 - t2,
         t_labels=t4 - t3,
+        t_rays=scene.seconds,
+        n_rays=scene.rays,
         kind=layout.road.kind,
         candidates=[o.kitti_type for o in layout.candidates],
         **timings,
     )
     return SynthFrame(fr.calib, rendered.image, points, labels, layout, rendered.instance, stats)
+
+
+class _TimedScene:
+    """The frame's RaycastingScene, counting the CPU seconds and rays of its queries (Embree's share of
+    a frame: the part no vectorisation of ours can make cheaper)."""
+
+    def __init__(self, scene) -> None:
+        self._scene = scene
+        self.seconds = 0.0
+        self.rays = 0
+
+    def _timed(self, fn, rays, *args, **kw):
+        t0 = time.process_time()
+        out = fn(rays, *args, **kw)
+        self.seconds += time.process_time() - t0
+        self.rays += int(rays.shape[0])
+        return out
+
+    def cast_rays(self, rays, *args, **kw):
+        return self._timed(self._scene.cast_rays, rays, *args, **kw)
+
+    def test_occlusions(self, rays, *args, **kw):
+        return self._timed(self._scene.test_occlusions, rays, *args, **kw)
 
 
 _THREADS_ARG: bool | None = None
