@@ -16,6 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from eval.bands import IouBreakdown  # noqa: E402
 from eval.calibration import CalibrationSeries, Reliability  # noqa: E402
 from eval.classdist import ClassDistribution  # noqa: E402
 from eval.curves import METRICS, Curve  # noqa: E402
@@ -277,5 +278,44 @@ def plot_class_distribution(cd: ClassDistribution, path: Path, *, dpi: int = DPI
     )
     ax.legend(fontsize=8.5)
     _style(ax)
+    fig.tight_layout()
+    return _save(fig, path, dpi)
+
+
+def plot_iou_breakdown(b: IouBreakdown, path: Path, *, dpi: int = DPI) -> Path:
+    """Second setting by proposal IoU: (a) share of the queried samples per IoU group against the pool's,
+    (b) test accuracy per IoU group at one step, one bar per strategy."""
+    fig, axes = plt.subplots(1, 2, figsize=(11.5, 4.4))
+    strategies = list(b.queried_share)
+    x = np.arange(len(b.groups))
+    width = 0.8 / (len(strategies) + 1)
+    labels = [
+        g.replace(" (Background, test only)", "\n(test only)").replace(", IoU", "\nIoU") for g in b.groups
+    ]
+    ax = axes[0]
+    ax.bar(x - 0.4 + width / 2, 100 * b.pool_share, width, color="#bbbbbb", label="pool")
+    for k, s in enumerate(strategies):
+        share = 100 * b.queried_share[s]
+        ax.bar(x - 0.4 + (k + 1.5) * width, share, width, color=colour(s), label=display_name(s))
+    ax.set_ylabel("share of the samples (%)")
+    ax.set_title("(a) queried samples by proposal IoU", fontsize=10)
+    ax = axes[1]
+    ax.bar(x - 0.4 + width / 2, 100 * b.test_share, width, color="#bbbbbb", label="share of test (%)")
+    for k, s in enumerate(strategies):
+        ax.bar(
+            x - 0.4 + (k + 1.5) * width,
+            100 * b.test_accuracy[s],
+            width,
+            yerr=100 * b.test_accuracy_std[s],
+            color=colour(s),
+            label=display_name(s),
+            capsize=2,
+        )
+    ax.set_ylabel("test accuracy (%)")
+    ax.set_title(f"(b) test accuracy by proposal IoU, {b.n_labelled} labels", fontsize=10)
+    for ax in axes:
+        ax.set_xticks(x, labels, fontsize=8)
+        ax.legend(fontsize=8)
+        _style(ax)
     fig.tight_layout()
     return _save(fig, path, dpi)

@@ -449,6 +449,41 @@ def _per_class_section(run: Run, out: Path, dpi: int = plots.DPI) -> Section:
     return sec
 
 
+def _iou_section(run: Run, out: Path, opt: ReportOptions) -> Section:
+    from eval.bands import iou_breakdown
+
+    sec = Section("Second setting by proposal IoU (not a figure of the paper)")
+    try:
+        b = iou_breakdown(run)
+    except ValueError as e:
+        sec.text.append(f"Skipped: {e}")
+        return sec
+    sec.images.append(plots.plot_iou_breakdown(b, out / "fig_iou_breakdown.png", dpi=opt.dpi))
+    sec.text.append(
+        "A proposal's class comes from its best IoU with a labelled object (>= 0.5 object, < 0.2 "
+        "Background; the test set keeps the 0.2-0.5 band as Background). (a) Where the strategies spend "
+        "their labels along that axis (queried samples, initial set excluded, repeats pooled), against "
+        f"the pool; (b) test accuracy per IoU group at query step {b.step} ({b.n_labelled} labels), mean "
+        "± standard deviation over repeats."
+    )
+    rows: list[dict[str, object]] = []
+    for k, g in enumerate(b.groups):
+        row: dict[str, object] = {
+            "IoU group": g,
+            "pool (%)": round(100 * float(b.pool_share[k]), 1),
+            "test (%)": round(100 * float(b.test_share[k]), 1),
+        }
+        for s in b.queried_share:
+            row[f"queried by {display_name(s)} (%)"] = round(100 * float(b.queried_share[s][k]), 1)
+        for s in b.test_accuracy:
+            a = b.test_accuracy[s][k]
+            row[f"accuracy, {display_name(s)}"] = "-" if not np.isfinite(a) else round(float(a), 3)
+        rows.append(row)
+    sec.files.append(_write(out / "iou_breakdown.csv", tables.to_csv(rows)))
+    sec.html_tables.append(("Queried shares and test accuracy by proposal IoU", rows))
+    return sec
+
+
 def _recall_section(recall: dict[str, Any] | None, out: Path, where: str) -> Section:
     sec = Section("Table II: recall of the proposal stage")
     if recall is None:
@@ -651,7 +686,7 @@ def build_report(
             vb.title = "Second setting: strategies against the Baseline, step by step"
             sections += [sec, t1, vb]
         else:
-            sections.append(sec)
+            sections += [sec, _iou_section(run, out, opt)]
     else:
         sections.append(
             Section(

@@ -390,3 +390,72 @@ def test_extend_run_refuses_another_config_or_store(tmp_path: Path) -> None:
     (b / "run.json").write_text(json.dumps(info))
     with pytest.raises(ValueError, match="test store"):
         extend_run(load_run(a), load_run(b))
+
+
+def test_iou_breakdown_by_hand_and_in_the_report(tmp_path: Path) -> None:
+    """The second setting's IoU breakdown: queried shares and per-group accuracy, computed by hand from
+    the fake ledgers and stores; a run whose stores are elsewhere skips the section with the reason."""
+    from eval.bands import IOU_GROUPS, group_index, iou_breakdown
+    from frustum.store import empty_table, write_store
+
+    classes = ["Small Vehicle", "Human", "Background"]
+    n_pool, n_test = 1500, 60
+    root = make_fake_run(
+        tmp_path / "P",
+        strategies=["random", "ensemble-entropy"],
+        repeats=2,
+        n_steps=3,
+        n_test=n_test,
+        n_pool=n_pool,
+        setting="pretrained",
+        classes=classes,
+    )
+    page = build_report(root, options=FAST)
+    assert "Skipped: the pool store nowhere/pool" in page.read_text()
+
+    rng = np.random.default_rng(3)
+    ious = {}
+    for key, n in (("pool", n_pool), ("test", n_test)):
+        table = empty_table(n)
+        table["iou"] = rng.choice([0.05, 0.15, 0.3, 0.6, 0.9], size=n)
+        ious[key] = table["iou"].astype(float)
+        write_store(
+            root / "stores" / key,
+            np.zeros((n, 2, 4, 4), np.float16),
+            np.zeros((n, 4), np.float32),
+            rng.integers(0, 3, n),
+            table,
+            {
+                "class_names": classes,
+                "background": 2,
+                "normalisers": {"w": 3.0, "l": 8.0, "h": 3.0, "d": 80.0},
+                "size": 4,
+            },
+        )
+    info = json.loads((root / "run.json").read_text())
+    info["stores"] = {"pool": "stores/pool", "val": "stores/test", "test": "stores/test"}
+    (root / "run.json").write_text(json.dumps(info))
+
+    run = load_run(root)
+    b = iou_breakdown(run)
+    assert b.groups == tuple(g[0] for g in IOU_GROUPS)
+    pool_g, test_g = group_index(ious["pool"]), group_index(ious["test"])
+    np.testing.assert_allclose(b.test_share, np.bincount(test_g, minlength=5) / n_test)
+    last = min(max(led.finished_steps()) for s in run.strategies for led in run.ledgers[s])
+    assert b.step == last
+    for s in run.strategies:
+        picked, accs = [], []
+        for led in run.ledgers[s]:
+            sample, _, lstep = led.pool()
+            picked.append(sample[np.nan_to_num(lstep, nan=-1) >= 1])
+            right = led.array(last, "test_probs").argmax(1) == led.test_labels
+            accs.append([right[test_g == k].mean() if (test_g == k).any() else np.nan for k in range(5)])
+        queried = np.bincount(pool_g[np.concatenate(picked)], minlength=5)
+        np.testing.assert_allclose(b.queried_share[s], queried / queried.sum())
+        np.testing.assert_allclose(b.test_accuracy[s], np.mean(accs, axis=0))
+    # the pool holds no 0.2-0.5 proposal in a real run, but this fake one does: it is counted like any group
+    assert b.pool_share[2] > 0
+    page = build_report(root, options=FAST)
+    assert (root / "report" / "fig_iou_breakdown.png").is_file()
+    csv = (root / "report" / "iou_breakdown.csv").read_text()
+    assert "0.2-0.5 band" in csv and "Ensemble + Entropy" in csv
