@@ -80,12 +80,8 @@ def iou_breakdown(run: Run) -> IouBreakdown:
     are not reachable, a ledger stores no test probabilities, or no query step is finished by all."""
     pool_g = group_index(_store_ious(run, "pool"))
     test_g = group_index(_store_ious(run, "test"))
-    ledgers = [(s, led) for s in run.strategies for led in run.ledgers[s]]
-    common = None
-    for _, led in ledgers:
-        fin = set(led.finished_steps())
-        common = fin if common is None else common & fin
-    steps = sorted(s for s in (common or set()) if s >= 1)
+    finished = [set(led.finished_steps()) for s in run.strategies for led in run.ledgers[s]]
+    steps = sorted(s for s in set.intersection(*finished) if s >= 1) if finished else []
     if not steps:
         raise ValueError("no query step is finished by every ledger")
     step = steps[-1]
@@ -112,7 +108,7 @@ def iou_breakdown(run: Run) -> IouBreakdown:
             )
             rows = led.steps()
             n_labelled = int(rows.column("n_labelled")[list(rows.step).index(step)])
-        queried[s] = _shares(pool_g[np.concatenate(picked)]) if picked else np.zeros(len(IOU_GROUPS))
+        queried[s] = _shares(pool_g[np.concatenate(picked)])
         a = np.asarray(per_rep, dtype=np.float64)
         acc[s] = a.mean(axis=0)
         acc_std[s] = a.std(axis=0)
