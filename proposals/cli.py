@@ -63,18 +63,35 @@ def configure_recall(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--breakdown", action="store_true", help="also recall by box height, occlusion and KITTI type"
     )
+    parser.add_argument(
+        "--sweep-scores",
+        type=_score_list,
+        default=None,
+        metavar="T1,T2,...",
+        help="also recall and precision at these score thresholds, from the same pass (to choose a "
+        "model card's score_threshold on a development set)",
+    )
+
+
+def _score_list(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of numbers") from None
 
 
 def run_recall(args: argparse.Namespace) -> int:
     """Print the Table II recall table of a source on a labelled split."""
-    from proposals.recall import format_breakdown, format_table, source_recall
+    from proposals.recall import format_breakdown, format_sweep, format_table, source_recall
 
     if not 0.0 < args.iou <= 1.0:
         raise ValueError(f"--iou must be in (0, 1], got {args.iou}")
-    result = source_recall(args.data, args.proposals, args.split, iou=args.iou)
+    result = source_recall(args.data, args.proposals, args.split, iou=args.iou, scores=args.sweep_scores)
     print(format_table(result))
     if args.breakdown:
         print("\n" + format_breakdown(result))
+    if args.sweep_scores:
+        print("\n" + format_sweep(result))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -23,7 +23,7 @@ For every labelled object (DontCare excluded) and every proposal of a frame, wit
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -154,28 +154,91 @@ def evaluate_recall(
     return acc.result(source, split)
 
 
-def source_recall(data, source: str, split, iou: float = 0.5, progress: bool = True) -> dict:
+def source_recall(
+    data,
+    source: str,
+    split,
+    iou: float = 0.5,
+    progress: bool = True,
+    scores: Sequence[float] | None = None,
+) -> dict:
     """Recall document (`RecallAccumulator.result`) of the proposal source spec ``source`` (e.g.
     ``pretrained``) on the labelled ``split`` of the KITTI-layout dataset root ``data``: what
-    ``frustal recall --json`` writes. A frame without labels is a ValueError naming its label file."""
+    ``frustal recall --json`` writes. A frame without labels is a ValueError naming its label file.
+
+    scores: also measure the source at each of these score thresholds, from the same single pass, into
+    ``result["sweep"]`` (a list, one entry a threshold: ``score``, ``boxes_per_frame``, ``classes``
+    {name: recall, precision, n_gt, n_proposals}). A cv2.dnn source then runs at the lowest of them
+    when that is below its card's threshold; its boxes at or above the card's threshold are exactly its
+    usual output (NMS keeps a box or not by the higher-scored boxes only), so the main table does not
+    change. For other sources a threshold filters the boxes they return by score."""
+    import dataclasses
     import sys
 
     from tqdm import tqdm
 
     import proposals
     from kitti import KittiDataset
+    from proposals.dnn import DnnSource
 
     ds = KittiDataset(data)
     ids = ds.ids(split)
     src = proposals.get_source(source)
+    own = None  # the threshold of the source's usual output, when we lower it for the sweep
+    sweep = sorted({float(t) for t in scores}) if scores else []
+    if any(not 0.0 <= t <= 1.0 for t in sweep):
+        raise ValueError(f"score thresholds must be in [0, 1], got {sweep}")
+    if sweep and isinstance(src, DnnSource) and sweep[0] < src.card.score_threshold:
+        own = src.card.score_threshold
+        src.card = dataclasses.replace(src.card, score_threshold=sweep[0])
     acc = RecallAccumulator(iou=iou)
+    accs = [RecallAccumulator(iou=iou) for _ in sweep]
     bar = tqdm(ids, desc="recall", unit="frame", disable=not (progress and sys.stderr.isatty()), leave=False)
     for fid in bar:
         frame = ds.frame(fid)
         if frame.labels is None:
             raise ValueError(f"frame {fid}: recall needs labels, and {ds.path('label_2', fid)} is missing")
-        acc.add(frame.labels, src.propose(frame))
-    return acc.result(source=source, split=str(split))
+        boxes = src.propose(frame)
+        acc.add(frame.labels, boxes if own is None else _at_least(boxes, own))
+        for t, a in zip(sweep, accs):
+            a.add(frame.labels, _at_least(boxes, t))
+    result = acc.result(source=source, split=str(split))
+    if sweep:
+        result["sweep"] = [_sweep_entry(t, a.result(), len(ids)) for t, a in zip(sweep, accs)]
+    return result
+
+
+def _at_least(boxes: Boxes2D, score: float) -> Boxes2D:
+    keep = boxes.scores >= score
+    return Boxes2D(boxes.xyxy[keep], boxes.scores[keep], boxes.classes[keep], boxes.names)
+
+
+def _sweep_entry(score: float, r: dict, n_frames: int) -> dict:
+    keys = ("recall", "precision", "n_gt", "n_proposals")
+    return {
+        "score": score,
+        "boxes_per_frame": r["overall"]["n_proposals"] / max(n_frames, 1),
+        "classes": {name: {k: c[k] for k in keys} for name, c in r["classes"].items()},
+    }
+
+
+def format_sweep(result: dict) -> str:
+    """The score sweep as text: one row a threshold, recall / precision per class that has proposals."""
+    sweep = result.get("sweep") or []
+    names = [
+        n
+        for n, c in result["classes"].items()
+        if any(e["classes"].get(n, {}).get("n_proposals") for e in sweep)
+    ]
+    head = f"{'score':>6} {'boxes/frame':>11} | " + " ".join(f"{n + ' rec / prec':>24}" for n in names)
+    lines = [f"recall / precision by score threshold (IoU >= {result['iou']})", head, "-" * len(head)]
+    for e in sweep:
+        cells = []
+        for n in names:
+            c = e["classes"].get(n, {})
+            cells.append(f"{_f(c.get('recall')) + ' / ' + _f(c.get('precision')):>24}")
+        lines.append(f"{e['score']:>6.3f} {e['boxes_per_frame']:>11.1f} | " + " ".join(cells))
+    return "\n".join(lines)
 
 
 def _f(x: float | None, digits: int = 3) -> str:

@@ -208,3 +208,37 @@ def test_cli_errors_are_one_line(kitti_sample, tmp_path, capsys) -> None:
         ]
     )
     assert rc == 1 and "x.yaml" in capsys.readouterr().err
+
+
+def test_recall_score_sweep_matches_cards_at_those_thresholds(kitti_sample, tmp_path, capsys) -> None:
+    """--sweep-scores: one pass at the lowest threshold gives, at each threshold, what a copy of the card
+    set to that threshold gives; the main table stays the card's own."""
+    from proposals.dnn import DEFAULT_CARD
+    from proposals.recall import source_recall
+
+    card = yaml.safe_load(DEFAULT_CARD.read_text())
+    card["model"] = str(DEFAULT_CARD.parent / card["model"])  # the copies live elsewhere
+    own = float(card["score_threshold"])
+    plain = source_recall(kitti_sample, "pretrained", "all", progress=False)
+    swept = source_recall(kitti_sample, "pretrained", "all", progress=False, scores=[0.3, own, 0.05])
+    assert {k: v for k, v in swept.items() if k != "sweep"} == plain
+    assert [e["score"] for e in swept["sweep"]] == [0.05, own, 0.3]
+    for entry in swept["sweep"]:
+        card["score_threshold"] = entry["score"]
+        path = tmp_path / f"card_{entry['score']}.yaml"
+        path.write_text(yaml.safe_dump(card))
+        ref = source_recall(kitti_sample, f"pretrained:{path}", "all", progress=False)
+        for name, c in entry["classes"].items():
+            r = ref["classes"][name]
+            assert (c["recall"], c["precision"], c["n_proposals"]) == (
+                r["recall"],
+                r["precision"],
+                r["n_proposals"],
+            )
+        assert entry["boxes_per_frame"] == ref["overall"]["n_proposals"] / ref["n_frames"]
+    n = [e["boxes_per_frame"] for e in swept["sweep"]]
+    assert n[0] > n[1] > n[2]  # the sweep really spans thresholds
+    assert main(["recall", str(kitti_sample), "--proposals", "pretrained", "--sweep-scores", "0.1,0.2"]) == 0
+    assert "by score threshold" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="in \\[0, 1\\]"):
+        source_recall(kitti_sample, "gt", "all", progress=False, scores=[1.5])
