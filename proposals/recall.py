@@ -209,8 +209,7 @@ def source_recall(
 
 
 def _at_least(boxes: Boxes2D, score: float) -> Boxes2D:
-    keep = boxes.scores >= score
-    return Boxes2D(boxes.xyxy[keep], boxes.scores[keep], boxes.classes[keep], boxes.names)
+    return boxes[boxes.scores >= score]
 
 
 def _sweep_entry(score: float, r: dict, n_frames: int) -> dict:
