@@ -124,7 +124,12 @@ def _grid_locked(args: argparse.Namespace) -> int:
         from active.runner import write_proposal_recall
 
         p = write_proposal_recall(
-            run_dir, info["data"], cfg.data.pretrained_source, cfg.data.test_split, progress=not args.quiet
+            run_dir,
+            info["data"],
+            cfg.data.pretrained_source,
+            cfg.data.test_split,
+            progress=not args.quiet,
+            min_score=cfg.data.pretrained_min_score,
         )
         if not args.quiet:
             print(f"proposal recall (Table II) -> {p}")

@@ -28,7 +28,11 @@ class DataConfig:
     the first setting (normalised to sum 1; the paper's 31500 / 3000 / 6000). pool_max, val_max,
     test_max: caps (random subsets, 0 = all) to scale a profile down. max_frames: use at most this many
     frames of the dataset (0 = all). split_seed: the seed of the random split and the caps.
-    pretrained_source: proposal source spec of the second setting.
+    pretrained_source: proposal source spec of the second setting. pretrained_min_score: its operating
+    point, when above the source's own threshold: proposals scored below it are left out of every store of
+    the second setting (0 = all the source puts out). For a cv2.dnn source this gives exactly the
+    proposals of its card at that threshold (NMS keeps a box or not by the higher-scored boxes only), so
+    the stores that one detector pass built (``RUN/stores/_train``, ``_test``) serve every operating point.
     train_split / test_split: frame splits (ImageSets) of the second setting (pool from train, test from
     val, as in the paper); pretrained_val_fraction: share of the train-split samples held out (by frame)
     for early stopping in the second setting.
@@ -41,6 +45,7 @@ class DataConfig:
     max_frames: int = 0
     split_seed: int = 0
     pretrained_source: str = "pretrained"
+    pretrained_min_score: float = 0.0
     train_split: str = "train"
     test_split: str = "val"
     pretrained_val_fraction: float = 0.1
@@ -50,6 +55,8 @@ class DataConfig:
             raise ValueError(f"data.perfect_split must be 3 non-negative fractions, got {self.perfect_split}")
         if sum(self.perfect_split) <= 0:
             raise ValueError(f"data.perfect_split must not be all zero, got {self.perfect_split}")
+        if not 0.0 <= self.pretrained_min_score < 1.0:
+            raise ValueError(f"data.pretrained_min_score must be in [0, 1), got {self.pretrained_min_score}")
 
 
 @dataclass(frozen=True)

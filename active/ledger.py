@@ -74,10 +74,25 @@ CREATE INDEX IF NOT EXISTS pool_step ON pool (labelled_step);
 RESUMABLE_LOOP_KEYS: tuple[str, ...] = ("steps", "target_accuracy", "full_reference", "keep_checkpoints")
 
 
+# Config keys added after runs had been recorded, with the value those runs behaved as (each equals the
+# dataclass default; a test checks). A recorded config without one of them counts as having that value.
+ADDED_KEYS: dict[tuple[str, str], Any] = {("data", "pretrained_min_score"): 0.0}
+
+
+def with_added_keys(config: Mapping[str, Any]) -> dict[str, Any]:
+    """``config`` (sections of nested dicts, JSON types) with every `ADDED_KEYS` entry it lacks filled in."""
+    cfg = json.loads(json.dumps(config))
+    for (section, key), value in ADDED_KEYS.items():
+        if isinstance(cfg.get(section), dict):
+            cfg[section].setdefault(key, value)
+    return cfg
+
+
 def comparable_config(config: Mapping[str, Any]) -> dict[str, Any]:
     """A resolved config (`active.config.to_dict`, JSON types) without ``workers`` and the
-    `RESUMABLE_LOOP_KEYS`: what must be equal for a ledger or run to be resumed or extended."""
-    cfg = json.loads(json.dumps(config))
+    `RESUMABLE_LOOP_KEYS`, older configs completed with `ADDED_KEYS`: what must be equal for a ledger or
+    run to be resumed or extended."""
+    cfg = with_added_keys(config)
     cfg.pop("workers", None)
     loop = cfg.get("loop")
     if isinstance(loop, dict):

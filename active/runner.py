@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from active.config import ActiveConfig, consistent, to_dict
-from active.ledger import RESUMABLE_LOOP_KEYS, comparable_config
+from active.ledger import RESUMABLE_LOOP_KEYS, comparable_config, with_added_keys
 from active.loop import ActiveRun, ledger_path
 from active.queries import parse_strategy
 
@@ -132,6 +132,8 @@ def build_stores(
     build_json = stores_dir / "build.json"
     if build_json.is_file():
         have = json.loads(build_json.read_text())
+        if isinstance(have.get("data_config"), dict):  # made before a data key existed: it had the default
+            have["data_config"] = with_added_keys({"data": have["data_config"]})["data"]
         if have != recipe:
             keys = sorted(k for k in recipe if have.get(k) != recipe[k])
             raise ValueError(f"{stores_dir}: stores were built with another {', '.join(keys)}; use a new RUN")
@@ -198,16 +200,19 @@ def build_stores(
                 progress=progress,
             )
         tr, te = open_store(trainp), open_store(testp)
-        frames = np.unique(tr.table["frame_id"])
+        # the operating point: the detector's proposals at or above pretrained_min_score (all at 0)
+        in_tr = tr.table["score"] >= dc.pretrained_min_score
+        in_te = te.table["score"] >= dc.pretrained_min_score
+        frames = np.unique(tr.table["frame_id"][in_tr])
         val_frames = (
             rng.choice(frames, size=max(1, round(len(frames) * dc.pretrained_val_fraction)), replace=False)
             if len(frames) > 1
             else frames[:0]
         )
         is_val = np.isin(tr.table["frame_id"], val_frames)
-        pool_idx = _cap(np.flatnonzero(~is_val), dc.pool_max, rng)
-        val_idx = _cap(np.flatnonzero(is_val), dc.val_max, rng)
-        test_idx = _cap(np.arange(len(te)), dc.test_max, rng)
+        pool_idx = _cap(np.flatnonzero(~is_val & in_tr), dc.pool_max, rng)
+        val_idx = _cap(np.flatnonzero(is_val & in_tr), dc.val_max, rng)
+        test_idx = _cap(np.flatnonzero(in_te), dc.test_max, rng)
         _subset_store(tr, pool_idx, paths["pool"], {"al_role": "pool"})
         _subset_store(tr, val_idx, paths["val"], {"al_role": "val"})
         _subset_store(te, test_idx, paths["test"], {"al_role": "test"})
@@ -340,13 +345,16 @@ def write_proposal_recall(
     split: str,
     iou: float = 0.5,
     progress: bool = True,
+    min_score: float = 0.0,
 ) -> Path:
     """Write ``RUN/recall.json``: the recall of the proposal stage (the paper's Table II) of ``source`` on
-    the labelled ``split`` of ``data`` (what `frustal recall --json` writes; `frustal report` reads it)."""
+    the labelled ``split`` of ``data``, counting its proposals scored at least ``min_score`` (the run's
+    ``data.pretrained_min_score``; what `frustal recall --json --min-score` writes; `frustal report` reads
+    it)."""
     from proposals.recall import source_recall
 
     out = Path(run_dir) / "recall.json"
-    write_json(out, source_recall(data, source, split, iou=iou, progress=progress))
+    write_json(out, source_recall(data, source, split, iou=iou, progress=progress, min_score=min_score))
     return out
 
 

@@ -502,7 +502,9 @@ def _recall_section(recall: dict[str, Any] | None, out: Path, where: str) -> Sec
         _write(out / "table2_recall.md", md),
         _write(out / "table2_recall.csv", tables.to_csv(rows)),
     ]
-    sec.tables.append((f"Table II (IoU >= {recall.get('iou', '?')}, source {recall.get('source', '?')})", md))
+    at = f", score >= {recall['min_score']:g}" if recall.get("min_score") else ""
+    title = f"Table II (IoU >= {recall.get('iou', '?')}, source {recall.get('source', '?')}{at})"
+    sec.tables.append((title, md))
     return sec
 
 

@@ -71,6 +71,14 @@ def configure_recall(parser: argparse.ArgumentParser) -> None:
         help="also recall and precision at these score thresholds, from the same pass (to choose a "
         "model card's score_threshold on a development set)",
     )
+    parser.add_argument(
+        "--min-score",
+        type=float,
+        default=0.0,
+        metavar="T",
+        help="count only proposals scored at least T (an operating point above the source's own "
+        "threshold, e.g. a second-setting run's data.pretrained_min_score; default 0: all)",
+    )
 
 
 def _score_list(text: str) -> list[float]:
@@ -86,7 +94,14 @@ def run_recall(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.iou <= 1.0:
         raise ValueError(f"--iou must be in (0, 1], got {args.iou}")
-    result = source_recall(args.data, args.proposals, args.split, iou=args.iou, scores=args.sweep_scores)
+    result = source_recall(
+        args.data,
+        args.proposals,
+        args.split,
+        iou=args.iou,
+        scores=args.sweep_scores,
+        min_score=args.min_score,
+    )
     print(format_table(result))
     if args.breakdown:
         print("\n" + format_breakdown(result))

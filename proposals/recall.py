@@ -161,6 +161,7 @@ def source_recall(
     iou: float = 0.5,
     progress: bool = True,
     scores: Sequence[float] | None = None,
+    min_score: float = 0.0,
 ) -> dict:
     """Recall document (`RecallAccumulator.result`) of the proposal source spec ``source`` (e.g.
     ``pretrained``) on the labelled ``split`` of the KITTI-layout dataset root ``data``: what
@@ -171,7 +172,11 @@ def source_recall(
     {name: recall, precision, n_gt, n_proposals}). A cv2.dnn source then runs at the lowest of them
     when that is below its card's threshold; its boxes at or above the card's threshold are exactly its
     usual output (NMS keeps a box or not by the higher-scored boxes only), so the main table does not
-    change. For other sources a threshold filters the boxes they return by score."""
+    change. For other sources a threshold filters the boxes they return by score.
+
+    min_score: the main table counts only the proposals scored at least this (an operating point above
+    the source's own threshold, e.g. the second setting's ``data.pretrained_min_score``; recorded as
+    ``result["min_score"]`` when > 0). The sweep is measured on everything the source returns."""
     import dataclasses
     import sys
 
@@ -186,8 +191,8 @@ def source_recall(
     src = proposals.get_source(source)
     own = None  # the threshold of the source's usual output, when we lower it for the sweep
     sweep = sorted({float(t) for t in scores}) if scores else []
-    if any(not 0.0 <= t <= 1.0 for t in sweep):
-        raise ValueError(f"score thresholds must be in [0, 1], got {sweep}")
+    if any(not 0.0 <= t <= 1.0 for t in [*sweep, min_score]):
+        raise ValueError(f"score thresholds must be in [0, 1], got {sweep or min_score}")
     if sweep and isinstance(src, DnnSource) and sweep[0] < src.card.score_threshold:
         own = src.card.score_threshold
         src.card = dataclasses.replace(src.card, score_threshold=sweep[0])
@@ -199,10 +204,13 @@ def source_recall(
         if frame.labels is None:
             raise ValueError(f"frame {fid}: recall needs labels, and {ds.path('label_2', fid)} is missing")
         boxes = src.propose(frame)
-        acc.add(frame.labels, boxes if own is None else _at_least(boxes, own))
+        floor = max(own or 0.0, min_score)
+        acc.add(frame.labels, _at_least(boxes, floor) if floor > 0 else boxes)
         for t, a in zip(sweep, accs):
             a.add(frame.labels, _at_least(boxes, t))
     result = acc.result(source=source, split=str(split))
+    if min_score > 0:
+        result["min_score"] = float(min_score)
     if sweep:
         result["sweep"] = [_sweep_entry(t, a.result(), len(ids)) for t, a in zip(sweep, accs)]
     return result
@@ -251,8 +259,9 @@ def format_table(result: dict) -> str:
         f"{'prec':>6} {'prec_cls':>8} | " + " ".join(f"{d:>8}" for d in DIFFICULTY_NAMES)
     )
     lines = [
-        f"proposal recall at IoU >= {result['iou']} ({result['source']}, split {result['split']}, "
-        f"{result['n_frames']} frames)",
+        f"proposal recall at IoU >= {result['iou']} ({result['source']}"
+        + (f", score >= {result['min_score']:g}" if result.get("min_score") else "")
+        + f", split {result['split']}, {result['n_frames']} frames)",
         head,
         "-" * len(head),
     ]

@@ -242,3 +242,23 @@ def test_recall_score_sweep_matches_cards_at_those_thresholds(kitti_sample, tmp_
     assert "by score threshold" in capsys.readouterr().out
     with pytest.raises(ValueError, match="in \\[0, 1\\]"):
         source_recall(kitti_sample, "gt", "all", progress=False, scores=[1.5])
+
+
+def test_recall_min_score_is_the_card_at_that_threshold(kitti_sample, tmp_path, capsys) -> None:
+    """--min-score T: the main table counts the proposals scored at least T, as a card copy at T does."""
+    from proposals.dnn import DEFAULT_CARD
+    from proposals.recall import source_recall
+
+    card = yaml.safe_load(DEFAULT_CARD.read_text())
+    card["model"] = str(DEFAULT_CARD.parent / card["model"])
+    card["score_threshold"] = 0.3
+    path = tmp_path / "card_0.3.yaml"
+    path.write_text(yaml.safe_dump(card))
+    ref = source_recall(kitti_sample, f"pretrained:{path}", "all", progress=False)
+    got = source_recall(kitti_sample, "pretrained", "all", progress=False, min_score=0.3)
+    plain = source_recall(kitti_sample, "pretrained", "all", progress=False)
+    assert got["min_score"] == 0.3 and "min_score" not in plain
+    assert got["classes"] == ref["classes"] and got["overall"] == ref["overall"]
+    assert got["overall"]["n_proposals"] < plain["overall"]["n_proposals"]
+    assert main(["recall", str(kitti_sample), "--proposals", "pretrained", "--min-score", "0.3"]) == 0
+    assert "score >= 0.3" in capsys.readouterr().out
