@@ -85,15 +85,22 @@ def _cap(idx: np.ndarray, cap: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(idx, size=cap, replace=False)) if 0 < cap < len(idx) else np.sort(idx)
 
 
-def _changed_sections(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """The sections of a resolved config (`to_dict`, JSON-normalised) that differ between two runs."""
-    return sorted(k for k in new if old.get(k) != new[k])
+def _changed_keys(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
+    """``"section.key: run OLD, now NEW"`` for every leaf that differs between two nested configs."""
+    out: list[str] = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _changed_keys(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: run {a!r}, now {b!r}")
+    return out
 
 
 def config_changes(run_dir: str | Path, cfg: ActiveConfig) -> list[str]:
-    """Sections in which ``RUN/run.json``'s config differs from `cfg` resolved for that run (its class count
-    and setting), ``workers`` and `RESUMABLE_LOOP_KEYS` aside, i.e. why resuming RUN with `cfg` would be
-    refused; [] without a run.json."""
+    """The keys (``"section.key: run OLD, now NEW"``) in which ``RUN/run.json``'s config differs from `cfg`
+    resolved for that run (its class count and setting), ``workers`` and `RESUMABLE_LOOP_KEYS` aside, i.e.
+    why resuming RUN with `cfg` would be refused; [] without a run.json."""
     rj = Path(run_dir) / "run.json"
     if not rj.is_file():
         return []
@@ -101,7 +108,7 @@ def config_changes(run_dir: str | Path, cfg: ActiveConfig) -> list[str]:
     have = old.get("config", {})
     resolved = consistent(cfg, num_classes=have.get("net", {}).get("num_classes"), setting=old.get("setting"))
     now = json.loads(json.dumps(to_dict(resolved), default=_json_default))
-    return _changed_sections(comparable_config(have), comparable_config(now))
+    return _changed_keys(comparable_config(have), comparable_config(now))
 
 
 def build_stores(
@@ -523,6 +530,15 @@ def prepare_run(
         setting = setting or old["setting"]
         if old["setting"] != setting:
             raise ValueError(f"{rj}: this run is setting {old['setting']!r}, not {setting!r}")
+        # before the stores: a forgotten --set must not read as stores built for another run
+        diff = config_changes(run_dir, cfg)
+        if diff:
+            raise ValueError(
+                f"{rj}: the run was made with another config ({'; '.join(diff)}); repeat the --profile and "
+                "--set it was made with, or use a new RUN (only workers and "
+                + ", ".join(f"loop.{k}" for k in RESUMABLE_LOOP_KEYS)
+                + " may change on a resume)"
+            )
     if stores_from is not None and data is None:
         data = open_store(Path(stores_from) / "pool").meta.get("data")
     if setting is None or (data is None and stores_from is None):
@@ -541,14 +557,6 @@ def prepare_run(
     cfg = consistent(cfg, num_classes=len(pool.class_names), setting=setting)
     cfg_dict = json.loads(json.dumps(to_dict(cfg), default=_json_default))
     if old is not None:
-        diff = _changed_sections(comparable_config(old.get("config", {})), comparable_config(cfg_dict))
-        if diff:
-            raise ValueError(
-                f"{rj}: the run was made with another config (sections {diff}); use a new RUN "
-                "or the same --profile/--set (only workers and "
-                + ", ".join(f"loop.{k}" for k in RESUMABLE_LOOP_KEYS)
-                + " may change on a resume)"
-            )
         strategies = list(dict.fromkeys([*old["strategies"], *strategies]))
         repeats = max(int(old["repeats"]), int(repeats))
         annotator = old.get("annotator", annotator)

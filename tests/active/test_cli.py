@@ -24,7 +24,7 @@ TINY = [
 ]  # fmt: skip
 
 
-def test_grid_runs_and_resumes(tmp_path, tiny_stores):
+def test_grid_runs_and_resumes(tmp_path, tiny_stores, capsys):
     root = tiny_stores["pool"].parent
     run = tmp_path / "run"
     argv = ["active", str(run), "--stores", str(root), "--setting", "perfect", "--profile", "smoke",
@@ -54,8 +54,9 @@ def test_grid_runs_and_resumes(tmp_path, tiny_stores):
     for (s, r), v in shas.items():
         with Ledger(ledger_path(run, s, r)) as led:
             assert [x["finished_at"] + x["checkpoint_sha"] for x in led.steps()] == v
-    # another config for this run is refused
+    # another config for this run is refused, naming the key
     assert main([*argv, "--set", "loop.query_size=3"]) == 1
+    assert "loop.query_size: run " in capsys.readouterr().err
     # more steps are not another config: the same run goes on from where it stopped
     assert main([*argv, "--set", "loop.steps=3"]) == 0
     assert json.loads((run / "run.json").read_text())["config"]["loop"]["steps"] == 3
