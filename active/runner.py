@@ -102,11 +102,14 @@ def config_changes(run_dir: str | Path, cfg: ActiveConfig) -> list[str]:
     resolved for that run (its class count and setting), ``workers`` and `RESUMABLE_LOOP_KEYS` aside, i.e.
     why resuming RUN with `cfg` would be refused; [] without a run.json."""
     rj = Path(run_dir) / "run.json"
-    if not rj.is_file():
-        return []
-    old = json.loads(rj.read_text())
-    have = old.get("config", {})
-    resolved = consistent(cfg, num_classes=have.get("net", {}).get("num_classes"), setting=old.get("setting"))
+    return _config_diff(json.loads(rj.read_text()), cfg) if rj.is_file() else []
+
+
+def _config_diff(info: dict[str, Any], cfg: ActiveConfig) -> list[str]:
+    """`config_changes` of a run whose run.json holds ``info``."""
+    have = info.get("config", {})
+    n_classes = have.get("net", {}).get("num_classes")
+    resolved = consistent(cfg, num_classes=n_classes, setting=info.get("setting"))
     now = json.loads(json.dumps(to_dict(resolved), default=_json_default))
     return _changed_keys(comparable_config(have), comparable_config(now))
 
@@ -531,7 +534,7 @@ def prepare_run(
         if old["setting"] != setting:
             raise ValueError(f"{rj}: this run is setting {old['setting']!r}, not {setting!r}")
         # before the stores: a forgotten --set must not read as stores built for another run
-        diff = config_changes(run_dir, cfg)
+        diff = _config_diff(old, cfg)
         if diff:
             raise ValueError(
                 f"{rj}: the run was made with another config ({'; '.join(diff)}); repeat the --profile and "
