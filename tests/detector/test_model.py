@@ -102,11 +102,12 @@ def test_kaiming_init_keeps_the_activation_scale():
         g = f
         for fc in net.fcs:
             g = torch.relu(fc(g))
-        scales[init] = float(g.pow(2).mean().sqrt())
+        scales[init] = float(g.detach().pow(2).mean().sqrt())
     assert scales["kaiming"] > 10 * scales["torch"], scales
     torch.manual_seed(0)
     net = FrustumNet(NetConfig(size=32, init="kaiming")).eval()
-    logits, box = net(x)
+    with torch.no_grad():
+        logits, box = net(x)
     # near-uniform first class scores, a box near its (zero) bias
     assert float(logits.abs().max()) < 0.5 and float(box.abs().max()) < 0.5
     with pytest.raises(ValueError, match="init"):
