@@ -149,7 +149,7 @@ def test_box_bias_init_starts_at_the_mean_target(tiny):
     m, _ = train_network(data, None, cfg, tc, seed=0)
     assert torch.allclose(m.box_out.bias, torch.from_numpy(targets.mean(0)), atol=1e-6)
     m0, _ = train_network(data, None, cfg, dataclasses.replace(tc, box_bias_init=False), seed=0)
-    assert float(m0.box_out.bias.abs().max()) == 0.0
+    assert float(m0.box_out.bias.detach().abs().max()) == 0.0
 
 
 def test_intensity_augmentation_touches_only_returns_and_stays_in_range():
