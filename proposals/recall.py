@@ -191,11 +191,13 @@ def source_recall(
     src = proposals.get_source(source)
     own = None  # the threshold of the source's usual output, when we lower it for the sweep
     sweep = sorted({float(t) for t in scores}) if scores else []
-    if any(not 0.0 <= t <= 1.0 for t in [*sweep, min_score]):
-        raise ValueError(f"score thresholds must be in [0, 1], got {sweep or min_score}")
+    bad = [t for t in [*sweep, min_score] if not 0.0 <= t <= 1.0]
+    if bad:
+        raise ValueError(f"score thresholds must be in [0, 1], got {bad}")
     if sweep and isinstance(src, DnnSource) and sweep[0] < src.card.score_threshold:
         own = src.card.score_threshold
         src.card = dataclasses.replace(src.card, score_threshold=sweep[0])
+    floor = max(own or 0.0, min_score)  # the main table's threshold, when above what the source returns
     acc = RecallAccumulator(iou=iou)
     accs = [RecallAccumulator(iou=iou) for _ in sweep]
     bar = tqdm(ids, desc="recall", unit="frame", disable=not (progress and sys.stderr.isatty()), leave=False)
@@ -204,7 +206,6 @@ def source_recall(
         if frame.labels is None:
             raise ValueError(f"frame {fid}: recall needs labels, and {ds.path('label_2', fid)} is missing")
         boxes = src.propose(frame)
-        floor = max(own or 0.0, min_score)
         acc.add(frame.labels, _at_least(boxes, floor) if floor > 0 else boxes)
         for t, a in zip(sweep, accs):
             a.add(frame.labels, _at_least(boxes, t))
