@@ -11,9 +11,13 @@
 - Drop-out: returns too weak to detect (the received power falls with range squared and with the
   incidence angle: far grazing asphalt vanishes, retro-reflectors never do), most glass returns, and a
   small random loss.
-- Intensity in [0, 1] (KITTI's 0.01 steps): gain x material reflectance x (0.6 + 0.4 cos(incidence))
-  x exp(-range / 30 m), with noise and a small offset (weak far returns read 0, as in KITTI); tuned
-  so that the mean (~0.25) and the fall-off with range match the real sample frames.
+- Intensity in [0, 1] (KITTI's 0.01 steps), `intensity_reading`: gain x reflectance x
+  (0.6 + 0.4 cos(incidence)) / (1 + (range / 30 m)^2) plus noise, and a reading under 0.12 reports 0 (as
+  KITTI's weak returns do). Car paint is glossy at 905 nm: a small diffuse part and a narrow specular lobe
+  around normal incidence, on panels whose curvature turns the normal from patch to patch. Tuned on the
+  real sample frames: median reading of the points ahead 0.29 / 0.30 / 0.21 at 0-10 / 10-20 / 20-40 m
+  (synthetic 0.30 / 0.34 / 0.23), mostly zeros beyond 40 m (67 %; synthetic 60 %), and 64-75 % zeros on
+  the points of a car (synthetic 63-73 % at every range).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import numpy as np
 from kitti.synth.camera import rotate
 from kitti.synth.meshes import Mat, SceneMesh
 from kitti.synth.scene import Road
-from kitti.synth.textures import surface
+from kitti.synth.textures import cell_noise, surface
 
 _SENSOR_SEED = 64064  # the one simulated sensor: its per-laser errors never change between frames
 
@@ -46,8 +50,13 @@ class LidarConfig:
     random_dropout: float = 0.04
     detect_power: float = 0.004  # received-power scale of the detection threshold
     power_range: float = 40.0  # metres where the received power has halved (range-squared law)
-    intensity_range: float = 30.0
-    intensity_gain: float = 1.8
+    intensity_range: float = 30.0  # metres where the intensity reading has halved (range-squared law)
+    intensity_gain: float = 2.2
+    intensity_floor: float = 0.12  # readings below this are reported as 0
+    paint_diffuse: float = 0.15  # share of the paint's reflectance scattered back off the specular lobe
+    paint_specular: float = 0.55  # the lobe's peak reflectance at normal incidence
+    paint_lobe: float = 16.0  # cos(incidence) exponent of the lobe (~20 deg half width)
+    paint_tilt: float = 0.8  # radians: the most a curved panel's normal turns from the mesh's flat face
 
 
 def elevations(cfg: LidarConfig = LidarConfig()) -> np.ndarray:
@@ -130,14 +139,51 @@ def scan(
     fol = mat == Mat.FOLIAGE
     dr[fol] += rng.exponential(0.12, int(fol.sum())).astype(np.float32)
     r2 = r + dr
-    inten = refl * (0.6 + 0.4 * cos_inc) * np.exp(-r / cfg.intensity_range) * cfg.intensity_gain
-    inten += rng.normal(-0.03, 0.02, len(r)).astype(np.float32)  # weak returns read as 0, as in KITTI
-    inten = np.clip(np.round(inten, 2), 0.0, 0.99)
+    # a car body is curved where our meshes are flat: each ~25 cm patch of paint turns its normal away
+    tilt = cfg.paint_tilt * cell_noise(p_W[:, 0], p_W[:, 1], p_W[:, 2], 0.25, tex_seed + 31)
+    noise = rng.normal(0.0, 0.02, len(r)).astype(np.float32)
+    inten = intensity_reading(mat, refl, cos_inc, r, noise, cfg, tilt=tilt)
     pts = np.empty((int(keep.sum()), 4), dtype=np.float32)
     pts[:, :3] = di[keep] * r2[keep, None]
     pts[:, 3] = inten[keep]
     inst = mesh.instance[tri[keep]].astype(np.int32)
     return pts, inst
+
+
+def intensity_reading(
+    mat: np.ndarray,
+    refl: np.ndarray,
+    cos_inc: np.ndarray,
+    r: np.ndarray,
+    noise: np.ndarray,
+    cfg: LidarConfig = LidarConfig(),
+    tilt: np.ndarray | None = None,
+) -> np.ndarray:
+    """(N,) intensity readings in [0, 0.99] (0.01 steps) of N returns.
+
+    mat: (N,) `Mat` ids; refl: (N,) surface reflectance (the detection model's); cos_inc: (N,) |cos| of
+    the incidence angle; r: (N,) range in metres; noise: (N,) additive reading noise; tilt: (N,) radians
+    added to the incidence angle of paint returns (the panel's curvature; None = flat).
+
+    The reading is gain x reflectance x (0.6 + 0.4 cos) / (1 + (r / intensity_range)^2) + noise, and a
+    reading under `intensity_floor` is reported as 0. Vehicle paint is glossy at 905 nm: it sends most of
+    the light away unless the beam meets it near normal incidence, so its reading is a small diffuse part
+    plus a narrow specular lobe. The detection model keeps the paint's full reflectance (a car is seen by
+    the sensor: KITTI's cars are full of returns), only the reading changes. Why these numbers: on the
+    real sample frames (`../shared/kitti-sample`, points ahead of the car) the median reading is 0.29-0.30
+    out to 20 m and 0.21 at 20-40 m, with 6-17 % zeros; beyond 40 m 67 % are zeros. Points in the real
+    car boxes are 64-75 % zeros; in the pedestrian's and the trailer's, 3 % and 9 %.
+    """
+    refl = refl.astype(np.float32, copy=True)
+    paint = mat == Mat.PAINT
+    cos_p = cos_inc[paint]
+    if tilt is not None:
+        cos_p = np.cos(np.minimum(np.arccos(np.clip(cos_p, 0.0, 1.0)) + tilt[paint], np.pi / 2))
+    refl[paint] = cfg.paint_diffuse * refl[paint] + cfg.paint_specular * cos_p**cfg.paint_lobe
+    inten = refl * (0.6 + 0.4 * cos_inc) * cfg.intensity_gain / (1.0 + (r / cfg.intensity_range) ** 2)
+    inten = inten + noise
+    inten[inten < cfg.intensity_floor] = 0.0
+    return np.clip(np.round(inten, 2), 0.0, 0.99).astype(np.float32)
 
 
 @lru_cache(maxsize=4)

@@ -149,6 +149,61 @@ def test_synthetic_scan_is_hdl64_like(synth_root: Path) -> None:
         assert np.histogram(az, bins=8, range=(-180, 180))[0].min() > 2000
 
 
+def _intensity_stats(root: Path) -> tuple[list[float], float]:
+    """Median intensity of the points ahead (x > 0) at 0-10, 10-20, 20-40 m, and the share of zero
+    readings among the points in the labelled Car / Van boxes (boxes with >= 20 points)."""
+    ds = kitti.KittiDataset(root)
+    rs, its, car = [], [], []
+    for fid in ds.all_ids:
+        p = ds.points(fid)
+        ahead = p[:, 0] > 0
+        rs.append(np.linalg.norm(p[ahead, :3], axis=1))
+        its.append(p[ahead, 3])
+        lab = ds.labels(fid)
+        pr = ds.calib(fid).velo_to_rect(p[:, :3])
+        for k in range(len(lab.type)):
+            if lab.type[k] in ("Car", "Van"):
+                m = points_in_box(pr, lab.hwl[k], lab.location[k], lab.rotation_y[k])
+                if m.sum() >= 20:
+                    car.append(p[m, 3])
+    r, it = np.concatenate(rs), np.concatenate(its)
+    med = [float(np.median(it[(r >= a) & (r < b)])) for a, b in ((0, 10), (10, 20), (20, 40))]
+    return med, float(np.mean(np.concatenate(car) == 0))
+
+
+def test_synthetic_intensity_reads_like_the_real_sample(synth_root: Path, kitti_sample: Path) -> None:
+    """The LiDAR's intensity readings have the real sample's level and fall-off with range, and car
+    paint reads 0 for most of its returns (real: 64-75 % per car), while the scenery mostly does not."""
+    real_med, real_car0 = _intensity_stats(kitti_sample)
+    syn_med, syn_car0 = _intensity_stats(synth_root)
+    assert np.allclose(syn_med, real_med, atol=0.07), (syn_med, real_med)
+    assert 0.5 <= real_car0 <= 0.85 and 0.5 <= syn_car0 <= 0.85, (real_car0, syn_car0)
+
+
+def test_intensity_reading_model() -> None:
+    from kitti.synth.lidar import LidarConfig, intensity_reading
+    from kitti.synth.meshes import Mat
+
+    cfg = LidarConfig()
+    n = 4
+    refl = np.full(n, 0.3, np.float32)
+    zero = np.zeros(n, np.float32)
+    facade = np.full(n, Mat.FACADE)
+    # range law: the reading halves at intensity_range
+    near = intensity_reading(facade, refl, np.ones(n), np.full(n, 1e-3), zero, cfg)
+    half = intensity_reading(facade, refl, np.ones(n), np.full(n, cfg.intensity_range), zero, cfg)
+    assert np.allclose(half, np.round(near / 2, 2), atol=0.011)
+    # readings under the floor are 0, never negative
+    far = intensity_reading(facade, refl, np.ones(n), np.full(n, 200.0), zero - 0.05, cfg)
+    assert (far == 0).all()
+    # paint: bright at normal incidence, 0 at 40 deg, and a tilted panel turns the highlight off
+    paint = np.full(n, Mat.PAINT)
+    cos = np.array([1.0, np.cos(np.radians(40)), 1.0, 1.0])
+    tilt = np.array([0.0, 0.0, 0.0, 0.7])
+    got = intensity_reading(paint, refl, cos, np.full(n, 10.0), zero, cfg, tilt=tilt)
+    assert got[0] > 0.5 and got[2] > 0.5 and got[1] == 0 and got[3] == 0, got
+
+
 def test_synthetic_image_has_content(synth_root: Path) -> None:
     ds = kitti.KittiDataset(synth_root)
     img = ds.image("000000").astype(np.float64)
