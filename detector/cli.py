@@ -42,22 +42,28 @@ from typing import Any
 
 import numpy as np
 
-DEFAULT_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default.pt"
+_MODELS = Path(__file__).resolve().parent / "models"
+DEFAULT_CHECKPOINT = _MODELS / "default.pt"
 """The first setting's network (ground-truth proposals; the 5 paper classes, no Background)."""
-DEFAULT_PRETRAINED_CHECKPOINT = Path(__file__).resolve().parent / "models" / "default_pretrained.pt"
+DEFAULT_ENSEMBLE = (DEFAULT_CHECKPOINT, _MODELS / "default_seed1.pt", _MODELS / "default_seed2.pt")
+"""The first setting's shipped ensemble: `DEFAULT_CHECKPOINT` and two more seeds of the same recipe."""
+DEFAULT_PRETRAINED_CHECKPOINT = _MODELS / "default_pretrained.pt"
 """The second setting's network (image-detector proposals; Small Vehicle, Human and Background)."""
 
 
-def default_checkpoint(proposals: str) -> Path:
-    """The shipped checkpoint that matches a proposal source spec.
+def default_checkpoint(proposals: str) -> tuple[Path, ...]:
+    """The shipped checkpoint(s) that match a proposal source spec (several = an ensemble).
 
-    ``gt`` (jittered or not) gives ground-truth boxes, the paper's first setting: `DEFAULT_CHECKPOINT`.
-    Every other source (``pretrained``, ``pretrained:CARD``, ``file:``, plug-ins) gives image-detector
-    boxes, some of them on no object at all, which only a network trained with a Background class can
-    reject: `DEFAULT_PRETRAINED_CHECKPOINT`, the second setting's.
+    ``gt`` (jittered or not) gives ground-truth boxes, the paper's first setting: `DEFAULT_ENSEMBLE`, three
+    seeds of one recipe whose averaged prediction is `detect`'s (on synthetic test objects it has a
+    quarter less distance error than each member; on real frames single seeds disagree by as much as the
+    sim-to-real target, see detector/models/README.md). Every other source (``pretrained``,
+    ``pretrained:CARD``, ``file:``, plug-ins) gives image-detector boxes, some of them on no object at
+    all, which only a network trained with a Background class can reject:
+    `DEFAULT_PRETRAINED_CHECKPOINT`, the second setting's.
     """
     kind = proposals.split(":", 1)[0]
-    return DEFAULT_CHECKPOINT if kind == "gt" else DEFAULT_PRETRAINED_CHECKPOINT
+    return DEFAULT_ENSEMBLE if kind == "gt" else (DEFAULT_PRETRAINED_CHECKPOINT,)
 
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -250,10 +256,13 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--part", default="training", choices=("training", "testing"))
     parser.add_argument(
         "--checkpoint",
+        action="append",
         default=None,
         help=(
-            f"detector checkpoint (default: shipped with frustal, {DEFAULT_CHECKPOINT.name} for gt "
-            f"proposals, {DEFAULT_PRETRAINED_CHECKPOINT.name} with a Background class for any other source)"
+            "detector checkpoint; repeat it for an ensemble: the members' softmax outputs and boxes are "
+            "averaged (default: shipped with frustal, the ensemble "
+            f"{', '.join(p.name for p in DEFAULT_ENSEMBLE)} for gt proposals, "
+            f"{DEFAULT_PRETRAINED_CHECKPOINT.name} with a Background class for any other source)"
         ),
     )
     parser.add_argument("--out", required=True, help="output folder of the KITTI result files")
@@ -305,11 +314,51 @@ def _gt_distance(labels: Any, calib: Any) -> np.ndarray:
     return np.linalg.norm(calib.rect_to_velo(labels.centers_rect), axis=1)
 
 
+# what every member of an ensemble must share (the maps it reads, the classes and units it writes)
+_MEMBER_KEYS = ("class_names", "background", "normalisers", "frustum")
+
+
+def load_members(paths: Sequence[Path]) -> tuple[list[Any], dict[str, Any]]:
+    """Load one checkpoint or the members of an ensemble -> (models, the first one's meta).
+
+    Members must agree on the classes, the Background index, the box normalisers, the frustum
+    configuration and the map size; the error names the first member that does not."""
+    from detector.checkpoint import load_checkpoint
+
+    models, metas = zip(*(load_checkpoint(p) for p in paths))
+    first = metas[0]
+    for p, m, net in zip(paths[1:], metas[1:], models[1:]):
+        for key in _MEMBER_KEYS:
+            if m.get(key) != first.get(key):
+                raise ValueError(
+                    f"{p}: {key} {m.get(key)!r} differs from {paths[0]}'s {first.get(key)!r}; "
+                    "the members of an ensemble must read the same maps and predict the same classes"
+                )
+        if net.cfg.size != models[0].cfg.size:
+            raise ValueError(f"{p}: map size {net.cfg.size} differs from {paths[0]}'s {models[0].cfg.size}")
+    return list(models), first
+
+
+def predict_members(models: Sequence[Any], maps: Any, mc_samples: int = 0) -> dict[str, np.ndarray]:
+    """`detector.infer.predict` of an ensemble: ``probs`` (N, C) and ``boxes`` (N, 4) are the members'
+    means (a deep ensemble's prediction); with `mc_samples` = T, ``mc_probs`` (N, C, E*T) and
+    ``mc_boxes`` (N, 4, E*T) hold every member's T dropout passes. One member = `predict` itself."""
+    from detector.infer import predict
+
+    outs = [predict(m, maps, mc_samples=mc_samples) for m in models]
+    if len(outs) == 1:
+        return outs[0]
+    res = {k: np.mean([o[k] for o in outs], axis=0) for k in ("probs", "boxes")}
+    if mc_samples > 0:
+        for k in ("mc_probs", "mc_boxes"):
+            res[k] = np.concatenate([o[k] for o in outs], axis=2)
+    return res
+
+
 def run_detect(args: argparse.Namespace) -> int:
     import torch
 
-    from detector.checkpoint import load_checkpoint
-    from detector.infer import entropy, mutual_information, predict
+    from detector.infer import entropy, mutual_information
     from frustum.config import FrustumConfig
     from frustum.extract import extract_frame
     from kitti import KittiDataset, Labels, write_labels
@@ -322,15 +371,18 @@ def run_detect(args: argparse.Namespace) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     is_gt = args.proposals.split(":", 1)[0] == "gt"
-    ckpt = Path(args.checkpoint) if args.checkpoint else default_checkpoint(args.proposals)
-    if not ckpt.is_file():
-        hint = (
-            " (the default checkpoint is not installed; train one with `frustal train`)"
-            if args.checkpoint is None
-            else ""
-        )
-        raise FileNotFoundError(f"{ckpt}: checkpoint not found{hint}")
-    model, meta = load_checkpoint(ckpt)
+    given = args.checkpoint
+    ckpts = [Path(c) for c in given] if given else list(default_checkpoint(args.proposals))
+    for ckpt in ckpts:
+        if not ckpt.is_file():
+            hint = (
+                " (the default checkpoint is not installed; train one with `frustal train`)"
+                if args.checkpoint is None
+                else ""
+            )
+            raise FileNotFoundError(f"{ckpt}: checkpoint not found{hint}")
+    models, meta = load_members(ckpts)
+    model, ckpt = models[0], ckpts[0]
     class_names = list(meta["class_names"])
     background = meta.get("background")
     if background is None and not is_gt and not args.quiet:
@@ -378,7 +430,7 @@ def run_detect(args: argparse.Namespace) -> int:
         if not args.keep_empty and len(boxes):
             # no LiDAR point in the (padded) frustum: nothing for the network to see, no detection
             keep &= ~np.asarray(info["empty"], dtype=bool)
-        res = predict(model, maps, mc_samples=args.mc_samples) if len(boxes) else None
+        res = predict_members(models, maps, mc_samples=args.mc_samples) if len(boxes) else None
         lines: dict[str, list] = {k: [] for k in ("type", "box", "hwl", "loc", "score")}
         mc_rows = []
         if res is not None:
@@ -467,7 +519,7 @@ def run_detect(args: argparse.Namespace) -> int:
                 + "\n"
             )
     seconds = time.perf_counter() - t0
-    summary = _summary(ids, n_prop, per_class, objects, seconds, ckpt, args)
+    summary = _summary(ids, n_prop, per_class, objects, seconds, ckpts, args)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     if objects:
         (out_dir / "objects.json").write_text(json.dumps(objects, indent=1) + "\n")
@@ -475,14 +527,14 @@ def run_detect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _summary(ids, n_prop, per_class, objects, seconds, ckpt, args) -> dict[str, Any]:
+def _summary(ids, n_prop, per_class, objects, seconds, ckpts, args) -> dict[str, Any]:
     s: dict[str, Any] = {
         "frames": len(ids),
         "proposals": n_prop,
         "detections": int(sum(per_class.values())),
         "per_class": per_class,
         "seconds": seconds,
-        "checkpoint": str(ckpt),
+        "checkpoint": str(ckpts[0]) if len(ckpts) == 1 else [str(c) for c in ckpts],
         "proposals_spec": args.proposals,
         "split": args.split,
         "mc_samples": args.mc_samples,

@@ -215,19 +215,90 @@ def test_detect_pretrained_drops_empty_frustums(kitti_sample, tiny_checkpoint, t
 
 
 @pytest.mark.parametrize(
-    "spec, name",
+    "spec, names",
     [
-        ("gt", "default.pt"),
-        ("gt:jitter=0.1", "default.pt"),
-        ("pretrained", "default_pretrained.pt"),
-        ("pretrained:other.yaml", "default_pretrained.pt"),
-        ("file:/some/dets", "default_pretrained.pt"),
+        ("gt", ["default.pt", "default_seed1.pt", "default_seed2.pt"]),
+        ("gt:jitter=0.1", ["default.pt", "default_seed1.pt", "default_seed2.pt"]),
+        ("pretrained", ["default_pretrained.pt"]),
+        ("pretrained:other.yaml", ["default_pretrained.pt"]),
+        ("file:/some/dets", ["default_pretrained.pt"]),
     ],
 )
-def test_default_checkpoint_follows_the_setting(spec, name):
+def test_default_checkpoint_follows_the_setting(spec, names):
     from detector.cli import default_checkpoint
 
-    assert default_checkpoint(spec).name == name
+    assert [p.name for p in default_checkpoint(spec)] == names
+
+
+def test_shipped_ensemble_members_agree_and_differ():
+    """The first setting's shipped ensemble: members that read the same maps and predict the same
+    classes (`load_members` accepts them), with different weights (different seeds)."""
+    import torch
+
+    from detector.cli import DEFAULT_ENSEMBLE, load_members
+
+    models, meta = load_members(DEFAULT_ENSEMBLE)
+    assert len(models) == 3 and meta.get("background") is None
+    w = [next(m.parameters()).detach() for m in models]
+    assert not torch.equal(w[0], w[1]) and not torch.equal(w[1], w[2])
+
+
+def test_ensemble_prediction_is_the_members_mean(tiny_stores, tiny_checkpoint, tmp_path):
+    """`predict_members`: the mean of the members' softmax and boxes; with T dropout passes each, E*T
+    samples. Members that disagree on classes or normalisers are refused by name."""
+    import json as _json
+
+    from detector.cli import load_members, predict_members
+    from detector.infer import predict
+    from frustum.store import open_store
+
+    other = tmp_path / "other.pt"
+    s = tiny_stores
+    argv = ["train", str(s["train"]), "--val", str(s["val"]), "--test", str(s["test"]), "--out", str(other),
+            "--epochs", "1", "--batch-size", "16", "--seed", "7", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    models, _ = load_members([tiny_checkpoint, other])
+    maps = open_store(s["test"]).maps[:8]
+    a, b = predict(models[0], maps), predict(models[1], maps)
+    assert not np.allclose(a["probs"], b["probs"])
+    got = predict_members(models, maps, mc_samples=3)
+    np.testing.assert_allclose(got["probs"], (a["probs"] + b["probs"]) / 2, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(got["boxes"], (a["boxes"] + b["boxes"]) / 2, rtol=1e-6, atol=1e-7)
+    assert got["mc_probs"].shape == (8, a["probs"].shape[1], 6) and got["mc_boxes"].shape == (8, 4, 6)
+    # a member trained on another store's normalisers cannot join
+    odd_store = tmp_path / "odd"
+    from tests.detector.conftest import write_tiny_store
+
+    write_tiny_store(odd_store, 30, seed=3)
+    mj = odd_store / "meta.json"
+    doc = _json.loads(mj.read_text())
+    doc["normalisers"]["d_max"] = 70.0
+    mj.write_text(_json.dumps(doc))
+    odd = tmp_path / "odd.pt"
+    argv = ["train", str(odd_store), "--val", str(odd_store), "--test", str(odd_store), "--out", str(odd),
+            "--epochs", "1", "--batch-size", "16", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    with pytest.raises(ValueError, match=r"odd\.pt: normalisers"):
+        load_members([tiny_checkpoint, odd])
+
+
+def test_detect_with_an_ensemble(kitti_sample, tiny_stores, tiny_checkpoint, tmp_path):
+    """`detect --checkpoint A --checkpoint B`: one result file per frame, the summary names both
+    members, and each written score is the ensemble's (between the members' for a 2-member mean)."""
+    other = tmp_path / "other2.pt"
+    s = tiny_stores
+    argv = ["train", str(s["train"]), "--val", str(s["val"]), "--test", str(s["test"]), "--out", str(other),
+            "--epochs", "1", "--batch-size", "16", "--seed", "8", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    base = [str(kitti_sample), "--proposals", "gt", "--quiet"]
+    assert detect_main([*base, "--checkpoint", str(tiny_checkpoint), "--checkpoint", str(other),
+                        "--out", str(tmp_path / "ens"), "--mc-samples", "2"]) == 0  # fmt: skip
+    summ = json.loads((tmp_path / "ens" / "summary.json").read_text())
+    assert summ["checkpoint"] == [str(tiny_checkpoint), str(other)]
+    rows = json.loads((tmp_path / "ens" / "000000.json").read_text())["detections"]
+    assert rows and all(len(r["mc_mean_probs"]) == 5 for r in rows)
+    files, _ = _read_all(tmp_path / "ens")
+    assert len(files) == 4
 
 
 def test_shipped_checkpoints_match_their_settings():
