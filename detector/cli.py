@@ -21,10 +21,14 @@ Proposals whose frustum holds no LiDAR point are not written (``--keep-empty`` w
 has nothing to see there, and a checkpoint without a Background class would otherwise call every
 empty detector box (sky, far away) an object.
 
+``--checkpoint`` repeated runs an ensemble: the members' softmax outputs and boxes are averaged (the
+first setting's default is the shipped 3-seed ensemble, `DEFAULT_ENSEMBLE`).
+
 With ``--mc-samples T`` a ``PRED_DIR/<id>.json`` beside each file lists per written detection (in line
 order) the MC-dropout mean probabilities, predictive entropy and mutual information (nats) and the
-spread of d. When a frame has labels, each proposal is matched to the labelled boxes (IoU >= 0.5) and the
-per-object class and distance errors go into ``PRED_DIR/objects.json`` and the summary table (the
+spread of d (with an ensemble, over every member's T passes). When a frame has labels, each proposal is
+matched to the labelled boxes (IoU >= 0.5) and the per-object class and distance errors go into
+``PRED_DIR/objects.json`` and the summary table (the
 sim-to-real check with ``--proposals gt``).
 """
 
