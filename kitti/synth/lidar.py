@@ -17,7 +17,7 @@
   around normal incidence, on panels whose curvature turns the normal from patch to patch. Tuned on the
   real sample frames: median reading of the points ahead 0.29 / 0.30 / 0.21 at 0-10 / 10-20 / 20-40 m
   (synthetic 0.30 / 0.34 / 0.23), mostly zeros beyond 40 m (67 %; synthetic 60 %), and 64-75 % zeros on
-  the points of a car (synthetic 63-73 % at every range).
+  the points of a car (synthetic 62-75 % by range).
 """
 
 from __future__ import annotations
@@ -140,7 +140,9 @@ def scan(
     dr[fol] += rng.exponential(0.12, int(fol.sum())).astype(np.float32)
     r2 = r + dr
     # a car body is curved where our meshes are flat: each ~25 cm patch of paint turns its normal away
-    tilt = cfg.paint_tilt * cell_noise(p_W[:, 0], p_W[:, 1], p_W[:, 2], 0.25, tex_seed + 31)
+    tilt = np.zeros(len(r), dtype=np.float32)
+    pt = mat == Mat.PAINT
+    tilt[pt] = cfg.paint_tilt * cell_noise(p_W[pt, 0], p_W[pt, 1], p_W[pt, 2], 0.25, tex_seed + 31)
     noise = rng.normal(0.0, 0.02, len(r)).astype(np.float32)
     inten = intensity_reading(mat, refl, cos_inc, r, noise, cfg, tilt=tilt)
     pts = np.empty((int(keep.sum()), 4), dtype=np.float32)
