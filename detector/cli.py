@@ -343,26 +343,10 @@ def load_members(paths: Sequence[Path]) -> tuple[list[Any], dict[str, Any]]:
     return list(models), first
 
 
-def predict_members(models: Sequence[Any], maps: Any, mc_samples: int = 0) -> dict[str, np.ndarray]:
-    """`detector.infer.predict` of an ensemble: ``probs`` (N, C) and ``boxes`` (N, 4) are the members'
-    means (a deep ensemble's prediction); with `mc_samples` = T, ``mc_probs`` (N, C, E*T) and
-    ``mc_boxes`` (N, 4, E*T) hold every member's T dropout passes. One member = `predict` itself."""
-    from detector.infer import predict
-
-    outs = [predict(m, maps, mc_samples=mc_samples) for m in models]
-    if len(outs) == 1:
-        return outs[0]
-    res = {k: np.mean([o[k] for o in outs], axis=0) for k in ("probs", "boxes")}
-    if mc_samples > 0:
-        for k in ("mc_probs", "mc_boxes"):
-            res[k] = np.concatenate([o[k] for o in outs], axis=2)
-    return res
-
-
 def run_detect(args: argparse.Namespace) -> int:
     import torch
 
-    from detector.infer import entropy, mutual_information
+    from detector.infer import entropy, mutual_information, predict_members
     from frustum.config import FrustumConfig
     from frustum.extract import extract_frame
     from kitti import KittiDataset, Labels, write_labels

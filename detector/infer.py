@@ -118,6 +118,21 @@ def predict_ensemble(
     )
 
 
+def predict_members(models: Sequence[FrustumNet], maps: Any, mc_samples: int = 0) -> dict[str, np.ndarray]:
+    """`predict` of an ensemble (`detect`'s): ``probs`` (N, C) and ``boxes`` (N, 4) are the members'
+    means (a deep ensemble's prediction); with `mc_samples` = T, ``mc_probs`` (N, C, E*T) and
+    ``mc_boxes`` (N, 4, E*T) hold every member's T dropout passes. One member = `predict` itself.
+    (`predict_ensemble` keeps the members apart, for the active-learning scores.)"""
+    outs = [predict(m, maps, mc_samples=mc_samples) for m in models]
+    if len(outs) == 1:
+        return outs[0]
+    res = {k: np.mean([o[k] for o in outs], axis=0) for k in ("probs", "boxes")}
+    if mc_samples > 0:
+        for k in ("mc_probs", "mc_boxes"):
+            res[k] = np.concatenate([o[k] for o in outs], axis=2)
+    return res
+
+
 def entropy(probs: np.ndarray) -> np.ndarray:
     """Predictive entropy (nats) of the mean over samples: probs (N, C, S) -> (N,)."""
     p = probs.mean(axis=2)

@@ -248,8 +248,8 @@ def test_ensemble_prediction_is_the_members_mean(tiny_stores, tiny_checkpoint, t
     samples. Members that disagree on classes or normalisers are refused by name."""
     import json as _json
 
-    from detector.cli import load_members, predict_members
-    from detector.infer import predict
+    from detector.cli import load_members
+    from detector.infer import predict, predict_members
     from frustum.store import open_store
 
     other = tmp_path / "other.pt"
