@@ -243,7 +243,18 @@ def test_shipped_ensemble_members_agree_and_differ():
     assert not torch.equal(w[0], w[1]) and not torch.equal(w[1], w[2])
 
 
-def test_ensemble_prediction_is_the_members_mean(tiny_stores, tiny_checkpoint, tmp_path):
+@pytest.fixture(scope="module")
+def second_checkpoint(tiny_stores, tmp_path_factory):
+    """Another tiny network (seed 7): an ensemble mate for `tiny_checkpoint`."""
+    out = tmp_path_factory.mktemp("mate") / "other.pt"
+    s = tiny_stores
+    argv = ["train", str(s["train"]), "--val", str(s["val"]), "--test", str(s["test"]), "--out", str(out),
+            "--epochs", "1", "--batch-size", "16", "--seed", "7", "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    return out
+
+
+def test_ensemble_prediction_is_the_members_mean(tiny_stores, tiny_checkpoint, second_checkpoint, tmp_path):
     """`predict_members`: the mean of the members' softmax and boxes; with T dropout passes each, E*T
     samples. Members that disagree on classes or normalisers are refused by name."""
     import json as _json
@@ -252,11 +263,7 @@ def test_ensemble_prediction_is_the_members_mean(tiny_stores, tiny_checkpoint, t
     from detector.infer import predict, predict_members
     from frustum.store import open_store
 
-    other = tmp_path / "other.pt"
-    s = tiny_stores
-    argv = ["train", str(s["train"]), "--val", str(s["val"]), "--test", str(s["test"]), "--out", str(other),
-            "--epochs", "1", "--batch-size", "16", "--seed", "7", "--quiet"]  # fmt: skip
-    assert main(argv) == 0
+    s, other = tiny_stores, second_checkpoint
     models, _ = load_members([tiny_checkpoint, other])
     maps = open_store(s["test"]).maps[:8]
     a, b = predict(models[0], maps), predict(models[1], maps)
@@ -282,14 +289,10 @@ def test_ensemble_prediction_is_the_members_mean(tiny_stores, tiny_checkpoint, t
         load_members([tiny_checkpoint, odd])
 
 
-def test_detect_with_an_ensemble(kitti_sample, tiny_stores, tiny_checkpoint, tmp_path):
+def test_detect_with_an_ensemble(kitti_sample, tiny_checkpoint, second_checkpoint, tmp_path):
     """`detect --checkpoint A --checkpoint B`: one result file per frame, the summary names both
     members, and each written score is the ensemble's (between the members' for a 2-member mean)."""
-    other = tmp_path / "other2.pt"
-    s = tiny_stores
-    argv = ["train", str(s["train"]), "--val", str(s["val"]), "--test", str(s["test"]), "--out", str(other),
-            "--epochs", "1", "--batch-size", "16", "--seed", "8", "--quiet"]  # fmt: skip
-    assert main(argv) == 0
+    other = second_checkpoint
     base = [str(kitti_sample), "--proposals", "gt", "--quiet"]
     assert detect_main([*base, "--checkpoint", str(tiny_checkpoint), "--checkpoint", str(other),
                         "--out", str(tmp_path / "ens"), "--mc-samples", "2"]) == 0  # fmt: skip
