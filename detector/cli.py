@@ -198,7 +198,15 @@ def run_train(args: argparse.Namespace) -> int:
     if train_cfg.num_threads > 0:
         torch.set_num_threads(train_cfg.num_threads)
     out = predict(model, te.maps)
-    metrics = evaluate(out["probs"], out["boxes"], te.labels, te.targets, te.background, te.class_names)
+    metrics = evaluate(
+        out["probs"],
+        out["boxes"],
+        te.labels,
+        te.targets,
+        te.background,
+        te.class_names,
+        d_max=te.normalisers.get("d_max"),
+    )
     print(format_metrics(metrics))
     ckpt = Path(args.out)
     meta = {

@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 
 T_NAMES = ("w", "l", "h", "d")
+# Ranges (metres) of the distance-error breakdown; near objects are where an absolute-error fit fails.
+D_RANGES = ((0.0, 10.0), (10.0, 20.0), (20.0, 40.0), (40.0, float("inf")))
 
 
 def evaluate(
@@ -22,11 +24,15 @@ def evaluate(
     targets: np.ndarray,
     background: int | None,
     class_names: Sequence[str] | None = None,
+    d_max: float | None = None,
 ) -> dict[str, Any]:
     """Metrics dict: ``accuracy``, ``per_class_accuracy`` {name: acc} (NaN for a class absent from the
     labels), ``confusion`` (C x C list, rows true, columns predicted), ``mse`` (mean over the 4 components),
     ``mse_w mse_l mse_h mse_d``, ``median_rel_d`` (median |d_pred - d_gt| / d_gt; scale-free, so it is the
-    same in metres and normalised), ``n``, ``n_objects``, ``class_names``.
+    same in metres and normalised), ``rel_d_within_15`` (share of objects with that error <= 0.15, the
+    sim-to-real criterion), ``n``, ``n_objects``, ``class_names``; with ``d_max`` (metres of t_d = 1) also
+    ``rel_d_by_range``: one row per `D_RANGES` range of the true distance, {"range", "n", "median",
+    "within_15"}.
     """
     probs = np.asarray(probs, dtype=np.float64)
     if probs.ndim == 3:
@@ -55,7 +61,9 @@ def evaluate(
     mse_c = se.mean(axis=0) if len(se) else np.full(4, np.nan)
     with np.errstate(divide="ignore", invalid="ignore"):
         rel = np.abs(boxes[obj, 3] - targets[obj, 3]) / targets[obj, 3]
-    rel = rel[np.isfinite(rel)]
+    finite = np.isfinite(rel)
+    d_true = targets[obj, 3][finite]
+    rel = rel[finite]
     out: dict[str, Any] = {
         "accuracy": float((pred == labels).mean()) if n else float("nan"),
         "per_class_accuracy": per_class,
@@ -63,10 +71,26 @@ def evaluate(
         "mse": float(mse_c.mean()),
         **{f"mse_{k}": float(v) for k, v in zip(T_NAMES, mse_c)},
         "median_rel_d": float(np.median(rel)) if len(rel) else float("nan"),
+        "rel_d_within_15": float((rel <= 0.15).mean()) if len(rel) else float("nan"),
         "n": int(n),
         "n_objects": int(obj.sum()),
         "class_names": names,
     }
+    if d_max is not None:
+        rows = []
+        for lo, hi in D_RANGES:
+            m = (d_true * d_max >= lo) & (d_true * d_max < hi)
+            r = rel[m]
+            label = f"{lo:g}-{hi:g} m" if np.isfinite(hi) else f">= {lo:g} m"
+            rows.append(
+                {
+                    "range": label,
+                    "n": int(m.sum()),
+                    "median": float(np.median(r)) if len(r) else float("nan"),
+                    "within_15": float((r <= 0.15).mean()) if len(r) else float("nan"),
+                }
+            )
+        out["rel_d_by_range"] = rows
     return out
 
 
@@ -77,6 +101,15 @@ def format_metrics(m: dict[str, Any]) -> str:
     lines = [
         f"test samples {m['n']} (objects {m['n_objects']}), accuracy {m['accuracy']:.4f}",
         f"median |d_pred - d_gt| / d_gt = {m['median_rel_d']:.4f}",
+    ]
+    if "rel_d_within_15" in m:
+        lines.append(f"objects within 15 % in distance: {m['rel_d_within_15']:.4f}")
+    for row in m.get("rel_d_by_range", []):
+        lines.append(
+            f"  {row['range']:>9}: n {row['n']:>6d}  median {row['median']:.4f}  "
+            f"within 15 % {row['within_15']:.4f}"
+        )
+    lines += [
         "",
         f"{'class':<{w}}{'accuracy':>9}{'n':>8}",
     ]

@@ -82,6 +82,26 @@ def test_evaluate_known_answer():
     assert m3["accuracy"] == 0.75
 
 
+def test_evaluate_distance_error_by_range():
+    """The share within 15 % and the per-range rows, in metres of d_max = 80 (t_d = d / 80)."""
+    d_true = np.array([5.0, 8.0, 15.0, 30.0, 60.0])
+    d_pred = np.array([6.0, 8.4, 15.0, 36.0, 61.0])  # 20 %, 5 %, 0 %, 20 %, 1.7 %
+    targets = np.zeros((5, 4))
+    targets[:, 3] = d_true / 80
+    boxes = targets.copy()
+    boxes[:, 3] = d_pred / 80
+    probs = np.eye(2)[[0, 0, 1, 1, 0]]
+    m = evaluate(probs, boxes, np.array([0, 0, 1, 1, 0]), targets, None, ["a", "b"], d_max=80.0)
+    assert m["rel_d_within_15"] == pytest.approx(3 / 5)
+    rows = {r["range"]: r for r in m["rel_d_by_range"]}
+    assert list(rows) == ["0-10 m", "10-20 m", "20-40 m", ">= 40 m"]
+    assert rows["0-10 m"]["n"] == 2 and rows["0-10 m"]["within_15"] == pytest.approx(0.5)
+    assert rows["0-10 m"]["median"] == pytest.approx((0.2 + 0.05) / 2)
+    assert rows["20-40 m"]["within_15"] == 0.0 and rows[">= 40 m"]["within_15"] == 1.0
+    assert "0-10 m" in format_metrics(m)
+    assert "rel_d_by_range" not in evaluate(probs, boxes, np.zeros(5, int), targets, None, ["a", "b"])
+
+
 def test_evaluate_shape_mismatch():
     with pytest.raises(ValueError, match="disagree"):
         evaluate(np.zeros((3, 2)), np.zeros((2, 4)), np.zeros(3), np.zeros((3, 4)), None)

@@ -73,6 +73,29 @@ def test_box_loss_only_on_objects():
     assert float(mse_no_bg) > 1.0
 
 
+def test_relative_distance_loss_weights_near_objects():
+    """distance_ref: a 0.05 miss on t_d costs (ref / t_d)^2 times the plain one; w, l, h are untouched."""
+    logits = torch.zeros(2, 3)
+    labels = torch.tensor([0, 1])
+    targets = torch.tensor([[0.5, 0.5, 0.5, 0.1], [0.5, 0.5, 0.5, 0.5]])  # 8 m and 40 m at d_max 80
+    miss_d = targets.clone()
+    miss_d[:, 3] += 0.05
+    _, _, plain = detection_loss(logits, miss_d, labels, targets, None, 1.0)
+    _, _, same = detection_loss(logits, miss_d, labels, targets, None, 1.0, distance_ref=0.0)
+    _, _, rel = detection_loss(logits, miss_d, labels, targets, None, 1.0, distance_ref=0.25)
+    assert torch.isclose(plain, torch.tensor(2 * 0.05**2 / 8))
+    assert float(same) == float(plain)
+    expected = (0.05**2 * (0.25 / 0.1) ** 2 + 0.05**2 * (0.25 / 0.5) ** 2) / 8
+    assert torch.isclose(rel, torch.tensor(expected))
+    miss_w = targets.clone()
+    miss_w[:, 0] += 0.05
+    _, _, w_plain = detection_loss(logits, miss_w, labels, targets, None, 1.0)
+    _, _, w_rel = detection_loss(logits, miss_w, labels, targets, None, 1.0, distance_ref=0.25)
+    assert torch.isclose(w_plain, w_rel)
+    with pytest.raises(ValueError, match="distance_ref"):
+        TrainConfig(distance_ref=-1.0)
+
+
 def test_trains_with_background_class(tiny):
     maps, labels, targets = tiny.make(36, num_classes=6, background=5)
     data = tiny.Data(maps, labels, targets, background=5)
