@@ -45,6 +45,7 @@ class SampleData(Protocol):
 
 OPTIMIZERS = ("adam", "adamw")
 LR_SCHEDULES = ("constant", "cosine")
+DISTANCE_LOSSES = ("mse", "relative", "relative-near")
 
 
 @dataclass(frozen=True)
@@ -62,11 +63,13 @@ class TrainConfig:
     optimizer: "adam" (L2 decay added to the gradient, as torch's Adam does) or "adamw" (decoupled decay).
     lr_schedule: "constant" or "cosine" (per optimiser step from `lr` down to 0 at the last epoch).
     box_bias_init: start the box output's bias at the training objects' mean t (fresh networks only).
-    distance_ref: 0 = the paper's loss (plain MSE on t). > 0: each object's squared error on t_d is weighted
-    by (distance_ref / t_d)^2 (t_d clamped at 1/80), i.e. the loss on d becomes a relative one, equal to the
-    plain MSE at t_d = distance_ref (0.25 = 20 m when d_max is 80 m). Why: the plain MSE spends the same on a
-    1 m miss at 60 m as at 8 m, so near objects end with a ~1 m absolute error that is 10-30 % of their
-    distance (the synthetic test's near Misc and Human), while the task's measure is relative.
+    distance_loss: the loss on t_d. "mse" (the paper's, the default): plain squared error like w, l, h.
+    "relative": each object's squared error on t_d weighted by (distance_ref / t_d)^2 (t_d clamped at
+    1/80), i.e. a squared *relative* error, equal to the plain one at t_d = distance_ref (0.25 = 20 m when
+    d_max is 80 m). "relative-near": weighted by max(1, (distance_ref / t_d)^2), so objects nearer than
+    distance_ref weigh more and none weighs less than in "mse". Why: the plain MSE spends the same on a 1 m
+    miss at 60 m as at 8 m, so near objects end with a ~1 m error that is 10-30 % of their distance (the
+    synthetic test's near Misc and Human), while the task's measure is relative.
     intensity_gain, intensity_speckle: augmentation of the intensity channel (channel 1) on the pixels
     that hold a return, for sim-to-real: each training sample's intensities are multiplied by
     exp(U(-gain, gain)) and each pixel's by exp(N(0, speckle^2)), then clipped to [0, 1]. A simulated
@@ -91,7 +94,8 @@ class TrainConfig:
     box_bias_init: bool = False
     intensity_gain: float = 0.0
     intensity_speckle: float = 0.0
-    distance_ref: float = 0.0
+    distance_loss: str = "mse"
+    distance_ref: float = 0.25
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -100,8 +104,11 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.class_weighting: {self.class_weighting!r} not in none, inverse")
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(f"TrainConfig.optimizer: {self.optimizer!r} not in {', '.join(OPTIMIZERS)}")
-        if self.distance_ref < 0:
-            raise ValueError(f"TrainConfig.distance_ref must be >= 0 ({self.distance_ref})")
+        if self.distance_loss not in DISTANCE_LOSSES:
+            known = ", ".join(DISTANCE_LOSSES)
+            raise ValueError(f"TrainConfig.distance_loss: {self.distance_loss!r} not in {known}")
+        if self.distance_ref <= 0:
+            raise ValueError(f"TrainConfig.distance_ref must be > 0 ({self.distance_ref})")
         if self.intensity_gain < 0 or self.intensity_speckle < 0:
             raise ValueError(f"TrainConfig: intensity_gain and intensity_speckle must be >= 0 ({self})")
         if self.lr_schedule not in LR_SCHEDULES:
@@ -166,20 +173,25 @@ def detection_loss(
     background: int | None,
     box_weight: float,
     class_weight: torch.Tensor | None = None,
-    distance_ref: float = 0.0,
+    distance_loss: str = "mse",
+    distance_ref: float = 0.25,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(total, cross-entropy, box MSE) of one batch; the MSE over object samples only (0 if none).
 
-    distance_ref > 0 weights each object's squared error on t_d (column 3) by (distance_ref / t_d)^2
-    (`TrainConfig.distance_ref`); the returned MSE is then that weighted one."""
+    distance_loss "relative" / "relative-near" weight each object's squared error on t_d (column 3) by
+    (distance_ref / t_d)^2 / max(1, that) (`TrainConfig.distance_loss`); the returned MSE is then the
+    weighted one."""
     ce = F.cross_entropy(logits, labels, weight=class_weight)
     mask = object_mask(labels, background)
     n_obj = int(mask.sum())
     if n_obj:
         se = (box[mask] - targets[mask]) ** 2
-        if distance_ref > 0:
+        if distance_loss != "mse":
             t_d = targets[mask][:, 3].clamp(min=1.0 / 80.0)
-            se = torch.cat([se[:, :3], se[:, 3:] * (distance_ref / t_d[:, None]) ** 2], dim=1)
+            w_d = (distance_ref / t_d[:, None]) ** 2
+            if distance_loss == "relative-near":
+                w_d = w_d.clamp(min=1.0)
+            se = torch.cat([se[:, :3], se[:, 3:] * w_d], dim=1)
         mse = se.mean()
     else:
         mse = box.sum() * 0.0
@@ -323,6 +335,7 @@ def train_network(
                     tr.background,
                     train_cfg.box_weight,
                     cw,
+                    train_cfg.distance_loss,
                     train_cfg.distance_ref,
                 )
                 opt.zero_grad(set_to_none=True)

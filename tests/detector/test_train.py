@@ -74,26 +74,32 @@ def test_box_loss_only_on_objects():
 
 
 def test_relative_distance_loss_weights_near_objects():
-    """distance_ref: a 0.05 miss on t_d costs (ref / t_d)^2 times the plain one; w, l, h are untouched."""
+    """A 0.05 miss on t_d costs (ref / t_d)^2 times the plain one ("relative"), max(1, that) in
+    "relative-near"; w, l, h are untouched."""
     logits = torch.zeros(2, 3)
     labels = torch.tensor([0, 1])
     targets = torch.tensor([[0.5, 0.5, 0.5, 0.1], [0.5, 0.5, 0.5, 0.5]])  # 8 m and 40 m at d_max 80
     miss_d = targets.clone()
     miss_d[:, 3] += 0.05
     _, _, plain = detection_loss(logits, miss_d, labels, targets, None, 1.0)
-    _, _, same = detection_loss(logits, miss_d, labels, targets, None, 1.0, distance_ref=0.0)
-    _, _, rel = detection_loss(logits, miss_d, labels, targets, None, 1.0, distance_ref=0.25)
+    _, _, same = detection_loss(logits, miss_d, labels, targets, None, 1.0, distance_loss="mse")
+    _, _, rel = detection_loss(logits, miss_d, labels, targets, None, 1.0, distance_loss="relative")
+    _, _, near = detection_loss(logits, miss_d, labels, targets, None, 1.0, distance_loss="relative-near")
     assert torch.isclose(plain, torch.tensor(2 * 0.05**2 / 8))
     assert float(same) == float(plain)
     expected = (0.05**2 * (0.25 / 0.1) ** 2 + 0.05**2 * (0.25 / 0.5) ** 2) / 8
     assert torch.isclose(rel, torch.tensor(expected))
+    expected_near = (0.05**2 * (0.25 / 0.1) ** 2 + 0.05**2 * 1.0) / 8  # 40 m keeps its plain weight
+    assert torch.isclose(near, torch.tensor(expected_near))
     miss_w = targets.clone()
     miss_w[:, 0] += 0.05
     _, _, w_plain = detection_loss(logits, miss_w, labels, targets, None, 1.0)
-    _, _, w_rel = detection_loss(logits, miss_w, labels, targets, None, 1.0, distance_ref=0.25)
+    _, _, w_rel = detection_loss(logits, miss_w, labels, targets, None, 1.0, distance_loss="relative")
     assert torch.isclose(w_plain, w_rel)
     with pytest.raises(ValueError, match="distance_ref"):
-        TrainConfig(distance_ref=-1.0)
+        TrainConfig(distance_loss="relative", distance_ref=0.0)
+    with pytest.raises(ValueError, match="distance_loss"):
+        TrainConfig(distance_loss="log")
 
 
 def test_trains_with_background_class(tiny):
