@@ -76,7 +76,11 @@ RESUMABLE_LOOP_KEYS: tuple[str, ...] = ("steps", "target_accuracy", "full_refere
 
 # Config keys added after runs had been recorded, with the value those runs behaved as (each equals the
 # dataclass default; a test checks). A recorded config without one of them counts as having that value.
-ADDED_KEYS: dict[tuple[str, str], Any] = {("data", "pretrained_min_score"): 0.0}
+ADDED_KEYS: dict[tuple[str, str], Any] = {
+    ("data", "pretrained_min_score"): 0.0,
+    ("train", "distance_loss"): "mse",
+    ("train", "distance_ref"): 0.25,
+}
 
 
 def with_added_keys(config: Mapping[str, Any]) -> dict[str, Any]:
