@@ -22,7 +22,7 @@ has nothing to see there, and a checkpoint without a Background class would othe
 empty detector box (sky, far away) an object.
 
 ``--checkpoint`` repeated runs an ensemble: the members' softmax outputs and boxes are averaged (the
-first setting's default is the shipped 3-seed ensemble, `DEFAULT_ENSEMBLE`).
+first setting's default is the shipped 5-seed ensemble, `DEFAULT_ENSEMBLE`).
 
 With ``--mc-samples T`` a ``PRED_DIR/<id>.json`` beside each file lists per written detection (in line
 order) the MC-dropout mean probabilities, predictive entropy and mutual information (nats) and the
@@ -49,7 +49,7 @@ import numpy as np
 _MODELS = Path(__file__).resolve().parent / "models"
 DEFAULT_CHECKPOINT = _MODELS / "default.pt"
 """The first setting's network (ground-truth proposals; the 5 paper classes, no Background)."""
-DEFAULT_ENSEMBLE = (DEFAULT_CHECKPOINT, _MODELS / "default_seed1.pt", _MODELS / "default_seed2.pt")
+DEFAULT_ENSEMBLE = (DEFAULT_CHECKPOINT, *(_MODELS / f"default_seed{s}.pt" for s in (1, 2, 3, 4)))
 """The first setting's shipped ensemble: `DEFAULT_CHECKPOINT` and two more seeds of the same recipe."""
 DEFAULT_PRETRAINED_CHECKPOINT = _MODELS / "default_pretrained.pt"
 """The second setting's network (image-detector proposals; Small Vehicle, Human and Background)."""
@@ -58,10 +58,10 @@ DEFAULT_PRETRAINED_CHECKPOINT = _MODELS / "default_pretrained.pt"
 def default_checkpoint(proposals: str) -> tuple[Path, ...]:
     """The shipped checkpoint(s) that match a proposal source spec (several = an ensemble).
 
-    ``gt`` (jittered or not) gives ground-truth boxes, the paper's first setting: `DEFAULT_ENSEMBLE`, three
-    seeds of one recipe whose averaged prediction is `detect`'s (on synthetic test objects it has a
-    quarter less distance error than each member; on real frames single seeds disagree by as much as the
-    sim-to-real target, see detector/models/README.md). Every other source (``pretrained``,
+    ``gt`` (jittered or not) gives ground-truth boxes, the paper's first setting: `DEFAULT_ENSEMBLE`, five
+    seeds of one recipe (the paper's E=5) whose averaged prediction is `detect`'s (on synthetic test
+    objects it has 26-30 % less distance error than each member; on real frames single seeds disagree by as
+    much as the sim-to-real target, see detector/models/README.md). Every other source (``pretrained``,
     ``pretrained:CARD``, ``file:``, plug-ins) gives image-detector boxes, some of them on no object at
     all, which only a network trained with a Background class can reject:
     `DEFAULT_PRETRAINED_CHECKPOINT`, the second setting's.

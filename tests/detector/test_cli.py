@@ -217,8 +217,14 @@ def test_detect_pretrained_drops_empty_frustums(kitti_sample, tiny_checkpoint, t
 @pytest.mark.parametrize(
     "spec, names",
     [
-        ("gt", ["default.pt", "default_seed1.pt", "default_seed2.pt"]),
-        ("gt:jitter=0.1", ["default.pt", "default_seed1.pt", "default_seed2.pt"]),
+        (
+            "gt",
+            ["default.pt", "default_seed1.pt", "default_seed2.pt", "default_seed3.pt", "default_seed4.pt"],
+        ),
+        (
+            "gt:jitter=0.1",
+            ["default.pt", "default_seed1.pt", "default_seed2.pt", "default_seed3.pt", "default_seed4.pt"],
+        ),
         ("pretrained", ["default_pretrained.pt"]),
         ("pretrained:other.yaml", ["default_pretrained.pt"]),
         ("file:/some/dets", ["default_pretrained.pt"]),
@@ -238,9 +244,9 @@ def test_shipped_ensemble_members_agree_and_differ():
     from detector.cli import DEFAULT_ENSEMBLE, load_members
 
     models, meta = load_members(DEFAULT_ENSEMBLE)
-    assert len(models) == 3 and meta.get("background") is None
+    assert len(models) == 5 and meta.get("background") is None
     w = [next(m.parameters()).detach() for m in models]
-    assert not torch.equal(w[0], w[1]) and not torch.equal(w[1], w[2])
+    assert all(not torch.equal(w[i], w[j]) for i in range(5) for j in range(i + 1, 5))
 
 
 @pytest.fixture(scope="module")
