@@ -50,7 +50,7 @@ _MODELS = Path(__file__).resolve().parent / "models"
 DEFAULT_CHECKPOINT = _MODELS / "default.pt"
 """The first setting's network (ground-truth proposals; the 5 paper classes, no Background)."""
 DEFAULT_ENSEMBLE = (DEFAULT_CHECKPOINT, *(_MODELS / f"default_seed{s}.pt" for s in (1, 2, 3, 4)))
-"""The first setting's shipped ensemble: `DEFAULT_CHECKPOINT` and two more seeds of the same recipe."""
+"""The first setting's shipped ensemble: `DEFAULT_CHECKPOINT` and four more seeds of the same recipe."""
 DEFAULT_PRETRAINED_CHECKPOINT = _MODELS / "default_pretrained.pt"
 """The second setting's network (image-detector proposals; Small Vehicle, Human and Background)."""
 

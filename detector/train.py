@@ -178,16 +178,17 @@ def detection_loss(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(total, cross-entropy, box MSE) of one batch; the MSE over object samples only (0 if none).
 
-    distance_loss "relative" / "relative-near" weight each object's squared error on t_d (column 3) by
-    (distance_ref / t_d)^2 / max(1, that) (`TrainConfig.distance_loss`); the returned MSE is then the
-    weighted one."""
+    distance_loss "relative" weights each object's squared error on t_d (column 3) by (distance_ref / t_d)^2,
+    "relative-near" by max(1, that) (`TrainConfig.distance_loss`); the returned MSE is then the weighted
+    one."""
     ce = F.cross_entropy(logits, labels, weight=class_weight)
     mask = object_mask(labels, background)
     n_obj = int(mask.sum())
     if n_obj:
-        se = (box[mask] - targets[mask]) ** 2
+        t_obj = targets[mask]
+        se = (box[mask] - t_obj) ** 2
         if distance_loss != "mse":
-            t_d = targets[mask][:, 3].clamp(min=1.0 / 80.0)
+            t_d = t_obj[:, 3].clamp(min=1.0 / 80.0)  # 1 m at d_max 80: no weight blows up on a 0 target
             w_d = (distance_ref / t_d[:, None]) ** 2
             if distance_loss == "relative-near":
                 w_d = w_d.clamp(min=1.0)
