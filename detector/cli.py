@@ -588,7 +588,10 @@ def build_detect_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The standalone ``detect`` console script (same as ``frustal detect``)."""
+    from kitti.allocator import keep_freed_memory
+
     args = build_detect_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    keep_freed_memory()
     try:
         return int(run_detect(args) or 0)
     except KeyboardInterrupt:

@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from frustal import __version__
+from kitti.allocator import keep_freed_memory
 
 # name -> (module, function suffix, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
@@ -52,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     name, rest = argv[0], argv[1:]
     module_name, fn, help_text = SUBCOMMANDS[name]
+    keep_freed_memory()  # large torch buffers: no mmap + page faults per batch (kitti.allocator)
     module = importlib.import_module(module_name)
     parser = argparse.ArgumentParser(prog=f"frustal {name}", description=help_text)
     getattr(module, f"configure_{fn}")(parser)
