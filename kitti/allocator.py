@@ -1,13 +1,15 @@
 """Process-wide tuning of the C allocator for large, short-lived buffers.
 
-glibc's malloc serves every block above its mmap threshold (at most 32 MiB on 64-bit) with a fresh
-``mmap`` and returns it with ``munmap`` when freed. A convolution at S=100 maps with the pooling after
-conv 4 (the paper's layout) allocates activations of ~80 MB a batch, so every forward and backward pass
-maps new pages and faults each one in: on the 2-core machine half of a training's CPU time went to the
-kernel (19 M minor page faults in a 34 s run). `keep_freed_memory` makes malloc serve such blocks from
-the heap and keep what is freed for the next batch; `benchmarks/bench_detector.py` measures the effect
-against the default allocator in the same run (S=100: about 2x the training and inference samples/s, for
-~40 % more peak memory). S=32 networks allocate below the threshold and are not affected.
+glibc's malloc serves every block above its mmap threshold (128 KiB at first, raised as blocks are freed,
+at most 32 MiB on 64-bit) with a fresh ``mmap`` and returns it with ``munmap`` when freed. A convolution at
+S=100 maps with the pooling after conv 4 (the paper's layout) allocates activations of ~80 MB a batch, so
+every forward and backward pass maps new pages and faults each one in: on the 2-core machine half of a
+training's CPU time went to the kernel (19 M minor page faults in a 34 s run). `keep_freed_memory` makes
+malloc serve such blocks from the heap and keep what is freed for the next batch.
+`benchmarks/bench_allocator.py` measures it against the default allocator in the same run: training 1.64x
+the samples/s at S=100 (pool after conv 4) and 1.32x at S=32, inference 1.66x at S=32 and unchanged at
+S=100 (its 512-sample batches outgrow the kept heap), for 1.2-1.7x the peak memory. The outputs are the
+same: a smoke grid's curves, calibration and sparsification agree to the last digit.
 
 Only glibc has ``mallopt``; elsewhere (musl, macOS) this does nothing. ``FRUSTAL_MALLOC=default`` in the
 environment leaves the allocator alone.

@@ -8,7 +8,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# Allocates, touches and frees a 64 MB tensor ten times (like a batch's activations at S=100); prints
+# Allocates, touches and frees a 64 MB tensor 30 times (like a batch's activations at S=100); prints
 # (tuned, minor page faults).
 _PROBE = """
 import resource, sys
@@ -17,7 +17,7 @@ from kitti.allocator import keep_freed_memory
 tuned = keep_freed_memory()
 torch.ones(1)
 f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(10):
+for _ in range(30):
     a = torch.ones(16 * 2**20)
     del a
 print(int(tuned), resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
