@@ -294,9 +294,6 @@ def run_job(
     import torch
 
     from frustum.store import open_store
-    from kitti.allocator import keep_freed_memory
-
-    keep_freed_memory()  # a spawned worker starts with glibc's defaults (kitti.allocator)
 
     if threads > 0:
         torch.set_num_threads(threads)

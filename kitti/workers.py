@@ -16,6 +16,8 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+from kitti.allocator import keep_freed_memory
+
 POLL_SECONDS = 1.0
 
 
@@ -53,11 +55,18 @@ def exit_with_parent(parent_pid: int, interval: float = POLL_SECONDS) -> None:
     ).start()
 
 
+def _start_worker(parent_pid: int) -> None:
+    # A spawned worker starts with glibc's allocator defaults; the commands that start pools tune theirs.
+    keep_freed_memory()
+    exit_with_parent(parent_pid)
+
+
 def process_pool(max_workers: int, mp_context: Any) -> ProcessPoolExecutor:
-    """A `ProcessPoolExecutor` whose workers run `exit_with_parent` for the calling process."""
+    """A `ProcessPoolExecutor` whose workers run `exit_with_parent` for the calling process and keep freed
+    memory (`kitti.allocator.keep_freed_memory`)."""
     return ProcessPoolExecutor(
         max_workers=max_workers,
         mp_context=mp_context,
-        initializer=exit_with_parent,
+        initializer=_start_worker,
         initargs=(os.getpid(),),
     )
