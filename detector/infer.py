@@ -107,22 +107,10 @@ def predict_boxes(model: FrustumNet, maps: Any, batch_size: int = DEFAULT_BATCH)
     return predict(model, maps, batch_size=batch_size)["boxes"]
 
 
-def predict_ensemble(
-    models: Sequence[FrustumNet], maps: Any, batch_size: int = DEFAULT_BATCH
-) -> tuple[np.ndarray, np.ndarray]:
-    """Ensemble members' probabilities (N, C, E) and boxes (N, 4, E), each member one deterministic pass."""
-    outs = [predict(m, maps, batch_size=batch_size) for m in models]
-    return (
-        np.stack([o["probs"] for o in outs], axis=2),
-        np.stack([o["boxes"] for o in outs], axis=2),
-    )
-
-
 def predict_members(models: Sequence[FrustumNet], maps: Any, mc_samples: int = 0) -> dict[str, np.ndarray]:
     """`predict` of an ensemble (`detect`'s): ``probs`` (N, C) and ``boxes`` (N, 4) are the members'
     means (a deep ensemble's prediction); with `mc_samples` = T, ``mc_probs`` (N, C, E*T) and
-    ``mc_boxes`` (N, 4, E*T) hold every member's T dropout passes. One member = `predict` itself.
-    (`predict_ensemble` keeps the members apart, for the active-learning scores.)"""
+    ``mc_boxes`` (N, 4, E*T) hold every member's T dropout passes. One member = `predict` itself."""
     outs = [predict(m, maps, mc_samples=mc_samples) for m in models]
     if len(outs) == 1:
         return outs[0]
