@@ -127,14 +127,21 @@ def load_config(profile: str, overrides: list[str] | None = None) -> ActiveConfi
 
 
 def consistent(cfg: ActiveConfig, num_classes: int | None = None, setting: str | None = None) -> ActiveConfig:
-    """Tie the network to the maps (size) and the store (classes), and the extraction to the setting."""
+    """Tie the network to the maps (size) and the store (classes), and the extraction to the setting.
+
+    In the first setting ``data.pretrained_min_score`` (the second setting's operating point) is set to 0:
+    it selects nothing there, and a profile's value for it must not make a first-setting run differ from
+    one recorded before the profile had it (resume, `eval.ledger_io.extend_run`)."""
     net = dataclasses.replace(
         cfg.net,
         size=cfg.extract.frustum.size,
         num_classes=cfg.net.num_classes if num_classes is None else int(num_classes),
     )
     extract = cfg.extract if setting is None else dataclasses.replace(cfg.extract, setting=setting)
-    return dataclasses.replace(cfg, net=net, extract=extract)
+    data = cfg.data
+    if setting == "perfect" and data.pretrained_min_score != 0.0:
+        data = dataclasses.replace(data, pretrained_min_score=0.0)
+    return dataclasses.replace(cfg, net=net, extract=extract, data=data)
 
 
 def to_dict(cfg: ActiveConfig) -> dict[str, Any]:

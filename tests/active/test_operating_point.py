@@ -74,3 +74,23 @@ def test_pretrained_stores_keep_the_proposals_at_or_above_the_operating_point(
 def test_operating_point_must_be_a_score() -> None:
     with pytest.raises(ValueError, match="pretrained_min_score"):
         load_config("smoke", ["data.pretrained_min_score=1.5"])
+
+
+def test_the_operating_point_is_ignored_by_the_first_setting_only(tmp_path: Path) -> None:
+    from active.config import consistent
+    from active.runner import config_changes
+
+    recorded = load_config("smoke")  # pretrained_min_score 0.0, as every run before the profiles set it
+    at = load_config("smoke", ["data.pretrained_min_score=0.5"])
+    for setting, n_classes in (("perfect", 5), ("pretrained", 3)):
+        run = tmp_path / setting
+        run.mkdir()
+        cfg = consistent(recorded, num_classes=n_classes, setting=setting)
+        info = {"setting": setting, "config": to_dict(cfg)}
+        (run / "run.json").write_text(json.dumps(info, default=list))
+        changes = config_changes(run, at)
+        if setting == "perfect":
+            assert changes == []
+            assert consistent(at, setting="perfect").data.pretrained_min_score == 0.0
+        else:
+            assert changes == ["data.pretrained_min_score: run 0.0, now 0.5"]
