@@ -12,6 +12,8 @@ data:
   test_max: 6000
   train_split: train                   # second setting: pool from train (Chen et al. split) ...
   test_split: val                      # ... test store from val (6000 samples)
+  pretrained_min_score: 0.5            # the detector card's score whose train pool is nearest the paper's
+                                       # 17,221 samples (configs/quick.yaml); the card keeps 0.13
 extract:
   frustum: {size: 100, context: 5}
 # He initialisation and the box output started at the mean target: the paper does not say how it

@@ -31,6 +31,13 @@
 #   the pool labelled, inside the paper's range where active learning helps most (its Fig. 3 gains are
 #   largest below 20%).
 # - T=20 and E=5 as in the paper: estimator quality is the subject of the comparison.
+# - Second setting at the detector card's score 0.5 (data.pretrained_min_score; the card itself keeps 0.13
+#   for Table II's recall): the score whose train-split pool is nearest the paper's 17,221 samples
+#   (Sec. IV-B). On the KITTI-size synthetic set's 3740 train frames: 0.4 -> 20,909, 0.5 -> 17,423,
+#   0.6 -> 13,933; 0.13 -> 82,466 (22 a frame), where two thirds of the test set are Background and a
+#   quarter the IoU 0.2-0.5 band that no pool sample stands for. Chosen by that count (session 11; one
+#   grid at 0.5 was known from session 9, and a replication with new seeds was pre-registered before it
+#   ran: results/README.md). The first setting ignores the key.
 # Data: the first setting needs ~15500 ground-truth objects (a ~2600-frame synthetic set; the published
 # run used the KITTI-size `frustal synth DATA --frames 7481 --seed 2026`), the second ~1000 train-split
 # frames for its pool.
@@ -39,6 +46,7 @@ data:
   pool_max: 12000
   val_max: 400
   test_max: 6000
+  pretrained_min_score: 0.5          # second setting: the paper's pool size (header)
 extract:
   frustum: {size: 32, context: 2}
 net: {channels: 16, n_conv: 4, pool: max, pool_out: 8, pool_after: 1, fc: 256, n_fc: 3, dropout: 0.5,
