@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 from active.queries import PAPER_STRATEGIES
+from detector.device import add_device_argument, apply_device_argument
 
 ACTIONS = ("query", "label")
 
@@ -56,6 +57,7 @@ def configure_active(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--stores", metavar="DIR", help="use the pool/, val/, test/ stores in DIR (no building)")
     g.add_argument("--no-full", action="store_true", help="skip the fully trained reference")
+    add_device_argument(g)
     g.add_argument("--quiet", action="store_true", help="no progress output")
     p = parser.add_argument_group("people in the loop (query / label)")
     p.add_argument("--export", metavar="DIR", help="write the next batch here (query; label: the one after)")
@@ -65,6 +67,7 @@ def configure_active(parser: argparse.ArgumentParser) -> None:
 
 
 def run_active(args: argparse.Namespace) -> int:
+    apply_device_argument(args.device)  # checked before any work; the grid's workers inherit it
     if args.target in ACTIONS:
         if not args.run:
             raise ValueError(f"frustal active {args.target} RUN: the run folder is missing")

@@ -12,7 +12,9 @@ One contract for all (as in baal): `Estimator.predict_samples(maps) -> probs (N,
 
 `Estimator.predict_fair(maps)` is the paper's fair evaluation protocol (Sec. IV-A): MC-dropout nets are
 evaluated with one pass without dropout, ensembles with one member (member 0), a softmax net as it is.
-``maps`` is (N, 2, S_map, S_map), float16 or float32, numpy (memmap fine) or torch.
+``maps`` is (N, 2, S_map, S_map), float16 or float32, numpy (memmap fine) or torch. Networks train and
+predict on `detector.device`'s device (``$FRUSTAL_DEVICE``; a GPU when torch sees one), and are held on
+the CPU.
 """
 
 from __future__ import annotations
@@ -27,8 +29,7 @@ import numpy as np
 import torch
 
 from active.registry import Registry
-
-DEFAULT_BATCH = 512
+from detector.device import inference_batch, model_on, resolve_device, rng_devices
 
 
 def _batches(maps: Any, batch_size: int):
@@ -48,29 +49,39 @@ def _mask_seed(seed: int, batch_index: int, t: int, t_total: int) -> int:
 
 @torch.inference_mode()
 def mc_dropout_probs(
-    model: Any, maps: Any, T: int, seed: int = 0, batch_size: int = DEFAULT_BATCH, cache_trunk: bool = True
+    model: Any,
+    maps: Any,
+    T: int,
+    seed: int = 0,
+    batch_size: int | None = None,
+    cache_trunk: bool = True,
+    device: str | torch.device | None = None,
 ) -> np.ndarray:
     """MC-dropout samples (N, C, T) float32 of a `FrustumNet`-like model (``trunk(x)``, ``head(f, mc)``).
 
     cache_trunk=True: trunk once per batch, the dropout head T times (the estimator). False: T full passes
     ``head(trunk(x), mc=True)``, the naive reference -- same masks (seeded per batch and pass), same output.
-    Torch's global RNG is restored afterwards.
+    Torch's global RNG (and the GPU's, on a GPU) is restored afterwards. batch_size: None =
+    `detector.device.inference_batch` (the masks depend on it: they are seeded per batch).
     """
     if T < 1:
         raise ValueError(f"MC-dropout needs T >= 1 passes, got {T}")
+    dev = device if isinstance(device, torch.device) else resolve_device(device)
+    batch_size = inference_batch(getattr(model, "cfg", None), batch_size, dev)
     was_training = model.training
     model.eval()
     out: list[np.ndarray] = []
     try:
-        with torch.random.fork_rng(devices=[]):
+        with torch.random.fork_rng(devices=rng_devices(dev)), model_on(model, dev):
             for b, (_, x) in enumerate(_batches(maps, batch_size)):
+                x = x.to(dev)
                 f = model.trunk(x) if cache_trunk else None
                 samples = []
                 for t in range(T):
                     torch.manual_seed(_mask_seed(seed, b, t, T))
                     logits, _ = model.head(f if cache_trunk else model.trunk(x), mc=True)
                     samples.append(torch.softmax(logits.float(), dim=1))
-                out.append(torch.stack(samples, dim=2).numpy())
+                out.append(torch.stack(samples, dim=2).cpu().numpy())
     finally:
         model.train(was_training)
     if not out:
@@ -81,17 +92,20 @@ def mc_dropout_probs(
 
 @torch.inference_mode()
 def deterministic_pass(
-    model: Any, maps: Any, batch_size: int = DEFAULT_BATCH
+    model: Any, maps: Any, batch_size: int | None = None, device: str | torch.device | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """One pass without dropout: (probs (N, C), boxes (N, 4) normalised t), float32."""
+    dev = device if isinstance(device, torch.device) else resolve_device(device)
+    batch_size = inference_batch(getattr(model, "cfg", None), batch_size, dev)
     was_training = model.training
     model.eval()
     probs, boxes = [], []
     try:
-        for _, x in _batches(maps, batch_size):
-            logits, box = model.head(model.trunk(x), mc=False)
-            probs.append(torch.softmax(logits.float(), dim=1).numpy())
-            boxes.append(box.float().numpy())
+        with model_on(model, dev):
+            for _, x in _batches(maps, batch_size):
+                logits, box = model.head(model.trunk(x.to(dev)), mc=False)
+                probs.append(torch.softmax(logits.float(), dim=1).cpu().numpy())
+                boxes.append(box.float().cpu().numpy())
     finally:
         model.train(was_training)
     c = model.cfg.num_classes

@@ -46,6 +46,8 @@ from typing import Any
 
 import numpy as np
 
+from detector.device import add_device_argument, apply_device_argument
+
 _MODELS = Path(__file__).resolve().parent / "models"
 DEFAULT_CHECKPOINT = _MODELS / "default.pt"
 """The first setting's network (ground-truth proposals; the 5 paper classes, no Background)."""
@@ -141,6 +143,7 @@ def configure_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--patience", type=int)
     parser.add_argument("--box-weight", type=float)
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    add_device_argument(parser)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -169,6 +172,7 @@ def run_train(args: argparse.Namespace) -> int:
     from frustum.store import concat_stores, open_store
     from kitti.config import from_dict
 
+    dev = apply_device_argument(args.device)
     train_paths = list(args.store)  # nargs='+': always a list
     train = concat_stores([open_store(p) for p in train_paths])
     train_record = train_paths[0] if len(train_paths) == 1 else train_paths  # a path, or the list of them
@@ -192,7 +196,7 @@ def run_train(args: argparse.Namespace) -> int:
         f"train {len(tr)} samples ({', '.join(train_paths)}), val {len(va)}, test {len(te)}; S={tr.size}, "
         f"classes {list(tr.class_names)}"
     )
-    print(f"net {net_cfg}\ntrain {train_cfg}", flush=True)
+    print(f"net {net_cfg}\ntrain {train_cfg}\ndevice {dev}", flush=True)
     model, hist = train_network(tr, va, net_cfg, train_cfg, seed=args.seed, progress=not args.quiet)
     print(f"trained {hist['epochs_run']} epochs (best {hist['best_epoch']}) in {hist['seconds']:.1f} s")
     if train_cfg.num_threads > 0:
@@ -292,6 +296,7 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
         help="also write proposals whose frustum holds no LiDAR point (default: dropped)",
     )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's choice)")
+    add_device_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no per-object table")
 
 
@@ -364,6 +369,7 @@ def run_detect(args: argparse.Namespace) -> int:
 
     if args.mc_samples < 0:
         raise ValueError(f"--mc-samples must be >= 0, got {args.mc_samples}")
+    apply_device_argument(args.device)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     is_gt = args.proposals.split(":", 1)[0] == "gt"

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from detector.device import CPU_ACTIVATION_BUDGET, resolve_device
 from detector.model import FrustumNet, NetConfig
 
 
@@ -200,17 +201,23 @@ def detection_loss(
 
 
 @torch.inference_mode()
-def _validate(model: FrustumNet, data: TensorData, cfg: TrainConfig, channels_last: bool) -> dict[str, float]:
+def _validate(
+    model: FrustumNet, data: TensorData, cfg: TrainConfig, channels_last: bool, dev: torch.device
+) -> dict[str, float]:
     model.eval()
     n = len(data)
     tot_ce = tot_se = 0.0
     n_obj = correct = 0
-    for i in range(0, n, cfg.eval_batch_size):
-        x = data.maps[i : i + cfg.eval_batch_size]
+    bs = cfg.eval_batch_size
+    if dev.type == "cpu":  # large maps: smaller batches than configured (detector.device.inference_batch)
+        per_sample = 4 * model.cfg.channels * model.cfg.size**2
+        bs = max(1, min(bs, CPU_ACTIVATION_BUDGET // per_sample))
+    for i in range(0, n, bs):
+        x = data.maps[i : i + bs].to(dev)
         if channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        y = data.labels[i : i + cfg.eval_batch_size]
-        t = data.targets[i : i + cfg.eval_batch_size]
+        y = data.labels[i : i + bs].to(dev)
+        t = data.targets[i : i + bs].to(dev)
         logits, box = model(x)
         tot_ce += float(F.cross_entropy(logits, y, reduction="sum"))
         correct += int((logits.argmax(1) == y).sum())
@@ -254,14 +261,19 @@ def train_network(
     seed: int = 0,
     init_state: dict[str, torch.Tensor] | None = None,
     progress: bool = False,
+    device: str | torch.device | None = None,
 ) -> tuple[FrustumNet, dict[str, Any]]:
     """Train one `FrustumNet` on `train`, early-stopping on `val` (if given).
 
-    Returns the model (eval mode, best validation epoch's weights; the last epoch's without `val`) and a
-    history dict: ``train_loss``, ``val_loss``, ``val_accuracy``, ``val_mse``, ``lr`` (per epoch),
-    ``best_epoch``, ``epochs_run``, ``seconds``, ``n_train``, ``seed``, ``config``.
+    device: where the network trains (`detector.device.resolve_device`; None = ``$FRUSTAL_DEVICE``, else
+    a CUDA GPU when there is one). The data stay on the CPU and go over one batch at a time.
+
+    Returns the model (on the CPU, eval mode, best validation epoch's weights; the last epoch's without
+    `val`) and a history dict: ``train_loss``, ``val_loss``, ``val_accuracy``, ``val_mse``, ``lr`` (per
+    epoch), ``best_epoch``, ``epochs_run``, ``seconds``, ``n_train``, ``seed``, ``config``.
     """
     t0 = time.perf_counter()
+    dev = device if isinstance(device, torch.device) else resolve_device(device)
     old_threads = torch.get_num_threads()
     if train_cfg.num_threads > 0:
         torch.set_num_threads(train_cfg.num_threads)
@@ -292,12 +304,15 @@ def train_network(
             if bool(obj.any()):
                 with torch.no_grad():
                     model.box_out.bias.copy_(tr.targets[obj].mean(0))
+        model.to(dev)
         cl = train_cfg.channels_last
         if cl:
             model = model.to(memory_format=torch.channels_last)
         opt_cls = torch.optim.AdamW if train_cfg.optimizer == "adamw" else torch.optim.Adam
         opt = opt_cls(model.parameters(), lr=train_cfg.lr, weight_decay=train_cfg.weight_decay)
         cw = _class_weights(tr.labels, net_cfg.num_classes, train_cfg.class_weighting)
+        if cw is not None:
+            cw = cw.to(dev)
         gen = torch.Generator().manual_seed(seed + 7919)  # data order, independent of the init draws
         aug_gen = torch.Generator().manual_seed(seed + 104729)  # augmentation draws, their own stream
         hist: dict[str, Any] = {"train_loss": [], "val_loss": [], "val_accuracy": [], "val_mse": [], "lr": []}
@@ -325,14 +340,15 @@ def train_network(
                 x = tr.maps[b]
                 if train_cfg.intensity_gain > 0 or train_cfg.intensity_speckle > 0:
                     x = augment_intensity(x, train_cfg.intensity_gain, train_cfg.intensity_speckle, aug_gen)
+                x = x.to(dev, non_blocking=True)
                 if cl:
                     x = x.contiguous(memory_format=torch.channels_last)
                 logits, box = model(x)
                 loss, _, _ = detection_loss(
                     logits,
                     box,
-                    tr.labels[b],
-                    tr.targets[b],
+                    tr.labels[b].to(dev, non_blocking=True),
+                    tr.targets[b].to(dev, non_blocking=True),
                     tr.background,
                     train_cfg.box_weight,
                     cw,
@@ -352,7 +368,7 @@ def train_network(
             hist["train_loss"].append(run / n)
             hist["lr"].append(float(opt.param_groups[0]["lr"]))  # the rate of the epoch's last step
             if va is not None:
-                v = _validate(model, va, train_cfg, cl)
+                v = _validate(model, va, train_cfg, cl, dev)
                 hist["val_loss"].append(v["loss"])
                 hist["val_accuracy"].append(v["accuracy"])
                 hist["val_mse"].append(v["mse"])
@@ -386,6 +402,7 @@ def train_network(
         else:
             best_epoch = epoch
         model = model.to(memory_format=torch.contiguous_format)
+        model.to("cpu")
         model.eval()
         hist.update(
             best_epoch=best_epoch,
@@ -407,12 +424,12 @@ AUTO_PROCESS_MIN_SAMPLE_EPOCHS = 50_000
 
 
 def _member_worker(
-    tr: TensorData, va: TensorData | None, net_cfg: NetConfig, train_cfg: TrainConfig, seed: int
+    tr: TensorData, va: TensorData | None, net_cfg: NetConfig, train_cfg: TrainConfig, seed: int, device: str
 ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     # Runs in a spawned process; one intra-op thread so that W workers use W cores without contention.
     torch.set_num_threads(1)
     cfg = TrainConfig(**{**asdict(train_cfg), "num_threads": 1})
-    model, hist = train_network(tr, va, net_cfg, cfg, seed=seed)
+    model, hist = train_network(tr, va, net_cfg, cfg, seed=seed, device=device)
     return {k: v.clone() for k, v in model.state_dict().items()}, hist
 
 
@@ -426,6 +443,7 @@ def train_ensemble(
     strategy: str = "auto",
     workers: int = 0,
     return_history: bool = False,
+    device: str | torch.device | None = None,
 ) -> list[FrustumNet] | tuple[list[FrustumNet], list[dict[str, Any]]]:
     """Train `members` networks that differ only in their seed (init weights, dropout, data order).
 
@@ -433,7 +451,8 @@ def train_ensemble(
     (`workers` spawned single-thread worker processes, each training whole members; the data are shared
     through torch's shared memory, not copied), or "auto" (processes when >= 2 members, >= 2 CPU cores and
     a member trains >= 50k sample-epochs, else sequential; see `benchmarks/bench_detector.py`).
-    seeds default to 0..members-1.
+    seeds default to 0..members-1. device: as in `train_network`; on a GPU "auto" trains the members one
+    after the other (they share the one device).
     """
     if strategy not in ENSEMBLE_STRATEGIES:
         raise ValueError(f"train_ensemble: strategy {strategy!r} not in {ENSEMBLE_STRATEGIES}")
@@ -442,6 +461,9 @@ def train_ensemble(
         raise ValueError(f"train_ensemble: {members} members but {len(seeds)} seeds")
     ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     tr = to_tensors(train)
+    dev = device if isinstance(device, torch.device) else resolve_device(device)
+    if strategy == "auto" and dev.type != "cpu":
+        strategy = "sequential"
     if strategy == "auto":
         # Spawning a worker costs seconds (a fresh interpreter importing torch): measured in
         # benchmarks/bench_detector.py, processes lose badly on small trainings, so they are used only
@@ -453,7 +475,7 @@ def train_ensemble(
     hists: list[dict[str, Any]] = []
     if strategy == "sequential":
         for s in seeds:
-            m, h = train_network(tr, va, net_cfg, train_cfg, seed=s)
+            m, h = train_network(tr, va, net_cfg, train_cfg, seed=s, device=dev)
             models.append(m)
             hists.append(h)
     else:
@@ -466,7 +488,7 @@ def train_ensemble(
         from kitti.workers import process_pool
 
         with process_pool(nw, tmp.get_context("spawn")) as ex:
-            futs = [ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s) for s in seeds]
+            futs = [ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s, str(dev)) for s in seeds]
             for f in futs:
                 state, h = f.result()
                 m = FrustumNet(net_cfg)
