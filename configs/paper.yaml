@@ -4,7 +4,11 @@
 # 1e-4; a class-balanced initial set of 200 per class; 200 queries per step, 60 steps; MC-dropout T=20,
 # ensembles of E=5; 3 repeats (the --repeats default). The first setting splits the ground-truth objects
 # 31500 / 3000 / 6000 into pool / validation / test. Meant for a GPU machine or resumed long runs: on a
-# 2-core CPU one ensemble repeat alone takes days.
+# 2-core CPU one ensemble repeat alone takes days. Where torch sees a CUDA GPU the ConvNets train and
+# predict on it (`--device auto`, detector/device.py); the grid's workers share it.
+# Channels-last convolutions (train.channels_last): faster in every case measured on the CPU (S=100 with
+# the pooling after conv 4: 1.21x at 1 and 2 threads; benchmarks/bench_ensemble.py at S=32: 1.56x with the
+# allocator); the quick profile keeps the default so that its committed results rerun exactly.
 data:
   perfect_split: [31500, 3000, 6000]   # relative sizes (normalised); the paper's counts
   pool_max: 31500
@@ -22,7 +26,7 @@ extract:
 net: {channels: 32, n_conv: 4, pool: max, pool_out: 8, pool_after: 4, fc: 256, n_fc: 3, dropout: 0.5,
       init: kaiming}
 train: {epochs: 30, batch_size: 64, lr: 0.001, weight_decay: 0.0001, box_weight: 10.0, patience: 4,
-        val_max: 3000, box_bias_init: true}
+        val_max: 3000, box_bias_init: true, channels_last: true}
 loop:
   initial_per_class: 200
   query_size: 200
