@@ -28,17 +28,14 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from bench_detector import fake_data  # noqa: E402
 
 from active.estimators import deterministic_pass, mc_dropout_probs  # noqa: E402
 from detector.model import NetConfig  # noqa: E402
-from detector.train import TensorData, TrainConfig, train_network  # noqa: E402
+from detector.train import TrainConfig, train_network  # noqa: E402
 from kitti.allocator import keep_freed_memory  # noqa: E402
-
-
-def fake_data(n: int, size: int, classes: int = 5, seed: int = 0) -> TensorData:
-    g = torch.Generator().manual_seed(seed)
-    maps = torch.rand(n, 2, size, size, generator=g) * (torch.rand(n, 1, size, size, generator=g) < 0.1)
-    return TensorData(maps, torch.randint(0, classes, (n,), generator=g), torch.rand(n, 4, generator=g) * 0.6)
 
 
 def _sync(dev: torch.device) -> None:
