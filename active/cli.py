@@ -1,7 +1,8 @@
 """``frustal active``: run the grid, or let a person label.
 
     frustal active RUN --data DATA --setting perfect|pretrained --strategies random,ensemble-entropy \
-        --repeats 3 --profile smoke|quick|paper [--workers W] [--set loop.steps=10] [--warm-start]
+        --repeats 3 --profile smoke|quick|paper [--workers W] [--threads T] [--set loop.steps=10] \
+        [--warm-start]
     frustal active query RUN --export DIR [--strategy S --repeat R]
     frustal active label RUN --import FILE [--strategy S --repeat R] [--export DIR]
 
@@ -40,6 +41,12 @@ def configure_active(parser: argparse.ArgumentParser) -> None:
         help="smoke, quick, paper, or a YAML path (default quick; a resumed run: its own)",
     )
     g.add_argument("--workers", type=int, default=None, help="parallel runs (default: the profile's)")
+    g.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="torch threads per worker (default 0: cores // workers; two grids at once: split the cores)",
+    )
     g.add_argument(
         "--set",
         dest="overrides",
@@ -103,6 +110,8 @@ def _grid_locked(args: argparse.Namespace) -> int:
         profile = json.loads(rj.read_text()).get("profile", "quick") if rj.is_file() else "quick"
     cfg = load_config(profile, overrides)
     workers = args.workers if args.workers is not None else cfg.workers
+    if args.threads < 0:
+        raise ValueError(f"--threads must be >= 0 (0 = cores // workers), got {args.threads}")
     strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
     if args.repeats < 1:
         raise ValueError("--repeats must be >= 1")
@@ -146,6 +155,7 @@ def _grid_locked(args: argparse.Namespace) -> int:
         full_reference=cfg.loop.full_reference and not args.no_full,
         progress=not args.quiet,
         lock=False,
+        threads=args.threads,
     )
     if not args.quiet:
         print(_summary(run_dir, info))

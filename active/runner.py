@@ -18,7 +18,8 @@ Stores of the two settings (paper Sec. IV-A, IV-C):
   is held out as the validation store (early stopping); the ``test_split`` frames give the test store where
   every IoU < 0.5, the 0.2-0.5 band included, is Background. Test and val use the pool's normalisers.
 
-Jobs run in parallel worker processes (``--workers``), each with ``cores // workers`` torch threads;
+Jobs run in parallel worker processes (``--workers``), each with ``cores // workers`` torch threads
+(``--threads`` sets it: two grids side by side on one machine should split the cores between them);
 ensembles first (the longest). Progress is read from the ledgers themselves, so it needs no messages from
 the workers and shows exactly what a resumed run would find.
 """
@@ -49,6 +50,17 @@ STORE_NAMES = ("pool", "val", "test")
 
 def _cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def worker_threads(workers: int, threads: int = 0, cores: int | None = None) -> int:
+    """Torch intra-op threads of each grid worker: `threads` when > 0, else the cores this process may
+    use shared out, ``max(1, cores // workers)``. Another busy process on the machine is not seen, so two
+    grids side by side each take every core unless told (4 threads on 2 cores ran 3x slower)."""
+    if threads < 0:
+        raise ValueError(f"threads must be >= 0 (0 = cores // workers), got {threads}")
+    if threads > 0:
+        return threads
+    return max(1, (_cores() if cores is None else cores) // max(1, workers))
 
 
 def _json_default(o: Any) -> Any:
@@ -306,6 +318,7 @@ def run_job(
             logf.write(f"{time.strftime('%H:%M:%S')} {msg}\n")
             logf.flush()
 
+        log(f"{_job_name(job)}: {torch.get_num_threads()} torch threads")
         try:
             if job[0] == "full":
                 m = train_full_reference(run_dir, cfg, stores, threads=0)
@@ -409,12 +422,27 @@ def run_grid(
     annotator: str = "simulated",
     progress: bool = True,
     lock: bool = True,
+    threads: int = 0,
 ) -> list[dict[str, Any]]:
     """Run every (strategy, repeat) and the reference in ``workers`` processes; resume what exists.
 
+    threads: torch threads per worker (0 = `worker_threads`' share of the cores).
+
     With `lock`, holds `run_lock` (raises `RunInUse` if another live process runs the same folder);
     ``lock=False`` for a caller that already holds it."""
-    args = (Path(run_dir), cfg, strategies, repeats, stores, workers, full_reference, annotator, progress)
+    threads = worker_threads(workers, threads)
+    args = (
+        Path(run_dir),
+        cfg,
+        strategies,
+        repeats,
+        stores,
+        workers,
+        full_reference,
+        annotator,
+        progress,
+        threads,
+    )
     if not lock:
         return _run_grid(*args)
     with run_lock(run_dir):
@@ -431,6 +459,7 @@ def _run_grid(
     full_reference: bool,
     annotator: str,
     progress: bool,
+    threads: int,
 ) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
@@ -439,7 +468,6 @@ def _run_grid(
         jobs.append(("full", 0))
     jobs.sort(key=lambda j: -_job_cost(j, cfg))
     total = {j: (1 if j[0] == "full" else cfg.loop.steps + 1) for j in jobs}
-    threads = max(1, _cores() // max(1, workers))
     st = {k: str(v) for k, v in stores.items()}
     tty = progress and sys.stderr.isatty()
     bars = {

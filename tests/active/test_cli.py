@@ -66,6 +66,30 @@ def test_grid_runs_and_resumes(tmp_path, tiny_stores, capsys):
             assert [x["finished_at"] + x["checkpoint_sha"] for x in led.steps()][:3] == v
 
 
+def test_threads_reach_the_workers(tmp_path, tiny_stores):
+    import torch
+
+    from active.runner import worker_threads
+
+    assert worker_threads(2, cores=2) == 1 and worker_threads(1, cores=2) == 2
+    assert worker_threads(3, cores=2) == 1
+    assert worker_threads(2, threads=3, cores=2) == 3
+    with pytest.raises(ValueError, match="threads must be >= 0"):
+        worker_threads(1, threads=-1)
+    root = tiny_stores["pool"].parent
+    run = tmp_path / "run"
+    argv = ["active", str(run), "--stores", str(root), "--setting", "perfect", "--profile", "smoke",
+            "--strategies", "random", "--repeats", "1", "--workers", "1", "--quiet", "--no-full",
+            *TINY]  # fmt: skip
+    before = torch.get_num_threads()
+    try:
+        assert main([*argv, "--threads", "-2"]) == 1
+        assert main([*argv, "--threads", "3"]) == 0
+    finally:
+        torch.set_num_threads(before)
+    assert "random__r0: 3 torch threads" in (run / "logs" / "random__r0.log").read_text()
+
+
 def test_people_in_the_loop_round_trip(tmp_path, tiny_stores):
     root = tiny_stores["pool"].parent
     run = tmp_path / "run"
