@@ -40,6 +40,16 @@ def _config_changed(run: Path, profile: str) -> bool:
     return bool(config_changes(run, load_config(profile)))
 
 
+def _same_synth_seed(data: Path, seed: int) -> bool:
+    """Whether DATA/synth.json records this seed (so ``frustal synth --resume`` can finish it)."""
+    import json
+
+    try:
+        return json.loads((data / "synth.json").read_text()).get("seed") == seed
+    except (OSError, ValueError):
+        return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m frustal.demo", description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="demo folder (default out/demo)")
@@ -56,7 +66,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     velodyne = data / "training" / "velodyne"
     if not (velodyne.is_dir() and len(list(velodyne.glob("*.bin"))) >= args.frames):
         synth = ["synth", str(data), "--frames", str(args.frames), "--seed", str(args.seed)]
-        _step("1/4 synthetic dataset", [*synth, "--workers", str(args.workers), "--overwrite"])
+        # a killed demo keeps its finished frames; another seed (or a set from before synth.json) is remade
+        mode = "--resume" if _same_synth_seed(data, args.seed) else "--overwrite"
+        _step("1/4 synthetic dataset", [*synth, "--workers", str(args.workers), mode])
     if not (out / "frame.png").exists():
         _step(
             "1/4 one frame, as the sensors see it",

@@ -54,3 +54,17 @@ def test_demo_restarts_a_run_made_with_another_config(tmp_path):
     cfg["train"]["epochs"] += 1
     (run / "run.json").write_text(json.dumps({"config": cfg}))
     assert _config_changed(run, "demo")
+
+
+def test_demo_resumes_its_own_synthetic_set_only(tmp_path):
+    """A killed demo finishes its frames with --resume; a set of another seed (or with no synth.json,
+    from before it was written) is remade."""
+    import json
+
+    from frustal.demo import _same_synth_seed
+
+    assert not _same_synth_seed(tmp_path, 7)
+    (tmp_path / "synth.json").write_text(json.dumps({"seed": 7, "frames": 300}))
+    assert _same_synth_seed(tmp_path, 7) and not _same_synth_seed(tmp_path, 8)
+    (tmp_path / "synth.json").write_text("{not json")
+    assert not _same_synth_seed(tmp_path, 7)

@@ -155,24 +155,70 @@ def _scene_takes_threads() -> bool:
     return _THREADS_ARG
 
 
-def write_frame(root: Path, frame_id: str, frame: SynthFrame) -> int:
-    """Write a frame into ``root/training``; returns the bytes written."""
-    t0 = time.process_time()
-    part = root / "training"
-    paths = {
+PARTIAL = ".partial"  # under root/training: files being written (moved into place when complete)
+
+
+def frame_paths(root: Path, frame_id: str) -> dict[str, Path]:
+    """The four files of a frame under ``root/training``, in the order they are written (velodyne last)."""
+    part = Path(root) / "training"
+    return {
         "calib": part / "calib" / f"{frame_id}.txt",
         "image_2": part / "image_2" / f"{frame_id}.png",
         "label_2": part / "label_2" / f"{frame_id}.txt",
         "velodyne": part / "velodyne" / f"{frame_id}.bin",
     }
-    write_calib(paths["calib"], frame.calib)
-    write_image(paths["image_2"], frame.image)
-    write_labels(paths["label_2"], frame.labels)
+
+
+def frame_complete(root: Path, frame_id: str) -> bool:
+    """Whether a frame was written whole: each file is written under ``training/.partial`` and then
+    renamed into place, velodyne last, so a velodyne file means a finished frame (the others are checked
+    too, and the .bin's size)."""
+    paths = frame_paths(root, frame_id)
+    if not all(p.is_file() for p in paths.values()):
+        return False
+    n = paths["velodyne"].stat().st_size
+    return n > 0 and n % 16 == 0
+
+
+def write_frame(root: Path, frame_id: str, frame: SynthFrame) -> int:
+    """Write a frame into ``root/training``; returns the bytes written. Each file goes to
+    ``training/.partial`` first and is renamed into place (atomic on one file system), velodyne last:
+    a process killed at any moment leaves whole files only, and `frame_complete` tells whole frames."""
     from kitti.velodyne import write_velodyne
 
-    write_velodyne(paths["velodyne"], frame.points)
+    t0 = time.process_time()
+    paths = frame_paths(root, frame_id)
+    tmp_dir = Path(root) / "training" / PARTIAL
+    tmp_dir.mkdir(exist_ok=True)
+    writers = {
+        "calib": lambda p: write_calib(p, frame.calib),
+        "image_2": lambda p: write_image(p, frame.image),
+        "label_2": lambda p: write_labels(p, frame.labels),
+        "velodyne": lambda p: write_velodyne(p, frame.points),
+    }
+    for key, path in paths.items():
+        # per process (a killed run's orphaned worker may still be finishing the same frame); the
+        # name keeps the suffix, by which write_image encodes
+        tmp = tmp_dir / f"{key}_{os.getpid()}_{path.name}"
+        writers[key](tmp)
+        os.replace(tmp, path)
     frame.stats["t_write"] = time.process_time() - t0
     return sum(p.stat().st_size for p in paths.values())
+
+
+def _existing_stats(root: Path, index: int) -> dict:
+    """The summary stats of a frame already on disk (a resumed dataset): types, DontCare, bytes."""
+    from kitti.labels import read_labels
+
+    paths = frame_paths(root, f"{index:06d}")
+    labels = read_labels(paths["label_2"])
+    return {
+        "index": index,
+        "skipped": True,
+        "bytes": sum(p.stat().st_size for p in paths.values()),
+        "types": [str(t) for t in labels.type],
+        "n_dontcare": len(labels.dontcare),
+    }
 
 
 def _work(args: tuple[str, int, int, SynthConfig]) -> dict:
@@ -180,6 +226,7 @@ def _work(args: tuple[str, int, int, SynthConfig]) -> dict:
     frame = generate_frame(seed, index, cfg)
     nbytes = write_frame(Path(root), f"{index:06d}", frame)
     st = dict(frame.stats)
+    st["index"] = index
     st["bytes"] = nbytes
     st["types"] = [str(t) for t in frame.labels.type]
     st["n_dontcare"] = len(frame.labels.dontcare)
@@ -215,27 +262,46 @@ def generate_dataset(
     cfg: SynthConfig = SynthConfig(),
     progress: bool = True,
     start: int = 0,
+    resume: bool = False,
 ) -> Iterator[dict]:
     """Generate frames start..n_frames-1 into `root` (KITTI layout) with `workers` processes, yielding
-    each frame's stats (in frame order). ImageSets/{train,val,trainval}.txt are written first."""
+    each frame's stats (in frame order). ImageSets/{train,val,trainval}.txt are written first.
+
+    resume: keep the frames already written whole (`frame_complete`) and make only the others; their
+    stats are read back from disk (``"skipped": True``: types, DontCare and bytes only). The caller
+    checks that the folder was made with the same seed and `cfg` (`kitti.synth.cli`'s synth.json)."""
+    import shutil
+
     from tqdm import tqdm
 
     root = Path(root)
     for sub in SUBDIRS:
         (root / "training" / sub).mkdir(parents=True, exist_ok=True)
+    shutil.rmtree(root / "training" / PARTIAL, ignore_errors=True)  # a killed run's unfinished files
     train, val = split_ids(n_frames, seed)
     write_split(root / "ImageSets" / "train.txt", train)
     write_split(root / "ImageSets" / "val.txt", val)
     write_split(root / "ImageSets" / "trainval.txt", sorted(train + val))
-    jobs = [(str(root), int(seed), i, cfg) for i in range(start, n_frames)]
-    bar = tqdm(total=len(jobs), unit="frame", desc="synth", disable=not progress)
+    indices = list(range(start, n_frames))
+    done = {i for i in indices if frame_complete(root, f"{i:06d}")} if resume else set()
+    jobs = [(str(root), int(seed), i, cfg) for i in indices if i not in done]
+    bar = tqdm(total=len(indices), initial=len(done), unit="frame", desc="synth", disable=not progress)
+
+    def merged(made: Iterator[dict]) -> Iterator[dict]:  # frame order: kept frames between new ones
+        for i in indices:
+            if i in done:
+                yield _existing_stats(root, i)
+            else:
+                st = next(made)
+                bar.update(1)
+                yield st
+
     try:
         if workers <= 1:
             _init_worker()
-            for job in jobs:
-                st = _work(job)
-                bar.update(1)
-                yield st
+            yield from merged(_work(job) for job in jobs)
+        elif not jobs:
+            yield from merged(iter(()))
         else:
             import multiprocessing as mp
 
@@ -252,8 +318,7 @@ def generate_dataset(
             else:
                 ctx = mp.get_context("spawn")
             with ctx.Pool(workers, initializer=_init_worker) as pool:
-                for st in pool.imap(_work, jobs, chunksize=1):
-                    bar.update(1)
-                    yield st
+                yield from merged(pool.imap(_work, jobs, chunksize=1))
+        shutil.rmtree(root / "training" / PARTIAL, ignore_errors=True)  # every frame is in place
     finally:
         bar.close()

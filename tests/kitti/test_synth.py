@@ -329,3 +329,87 @@ def test_200_frame_set_class_mix(tmp_path: Path) -> None:
     for k, target in PAPER_MIX.items():
         assert abs(mix[k] / target - 1) <= 0.3, (k, mix[k], target)
     assert 3.5 <= sum(types.values()) / 200 <= 7.5
+
+
+# --- a killed run, resumed ----------------------------------------------------------------------
+FILES = (("calib", "txt"), ("label_2", "txt"), ("velodyne", "bin"), ("image_2", "png"))
+
+
+def _same_frames(a: Path, b: Path, n: int) -> None:
+    for sub, ext in FILES:
+        for i in range(n):
+            name = f"{sub}/{i:06d}.{ext}"
+            assert (a / "training" / name).read_bytes() == (b / "training" / name).read_bytes(), name
+
+
+def test_synth_killed_then_resumed(synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """kill -9 after the first frame; the same command with --resume keeps that frame and makes the
+    same set as an uninterrupted run."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "killed"
+    argv = ["synth", str(out), "--frames", "3", "--seed", "11", "--workers", "1", "--quiet"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "frustal", *argv], env={**os.environ, "OMP_NUM_THREADS": "1"}
+    )
+    first = out / "training" / "velodyne" / "000000.bin"
+    deadline = time.monotonic() + 600
+    while not first.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    proc.kill()
+    proc.wait()
+    assert first.exists(), "the run finished no frame"
+    kept_at = first.stat().st_mtime_ns
+    assert len(list(first.parent.glob("*.bin"))) < 3, "killed too late to test anything"
+    assert main(argv) == 1
+    assert "--resume" in capsys.readouterr().err
+    assert main([*argv, "--resume"]) == 0
+    assert "already there and kept" in capsys.readouterr().out
+    _same_frames(out, synth_root, 3)
+    assert first.stat().st_mtime_ns == kept_at  # kept, not made again
+    assert not (out / "training" / ".partial").exists()
+    for split in ("train", "val", "trainval"):
+        name = f"ImageSets/{split}.txt"
+        assert (out / name).read_text() == (synth_root / name).read_text()
+
+
+def test_synth_resume_remakes_unfinished_frames(synth_root: Path, tmp_path: Path) -> None:
+    """A frame without its velodyne file (killed while writing it) and leftovers in .partial: remade."""
+    import json
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(synth_root, out)
+    (out / "training" / "velodyne" / "000001.bin").unlink()
+    (out / "training" / "label_2" / "000001.txt").write_text("half a line")
+    (out / "training" / ".partial").mkdir()
+    (out / "training" / ".partial" / "velodyne_000001.bin").write_bytes(b"\0" * 7)
+    assert (
+        main(["synth", str(out), "--frames", "3", "--seed", "11", "--workers", "1", "--quiet", "--resume"])
+        == 0
+    )
+    _same_frames(out, synth_root, 3)
+    assert not (out / "training" / ".partial").exists()
+    assert json.loads((out / "synth.json").read_text())["frames"] == 3
+
+
+def test_synth_resume_errors(synth_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import shutil
+
+    base = ["synth", str(synth_root), "--workers", "1", "--quiet", "--resume"]
+    assert main([*base, "--frames", "3", "--seed", "12"]) == 1
+    assert "seed: made with 11, now 12" in capsys.readouterr().err
+    assert main([*base, "--frames", "3", "--seed", "11", "--no-shadows"]) == 1
+    assert "shadows: made with True, now False" in capsys.readouterr().err
+    assert main([*base, "--frames", "2", "--seed", "11"]) == 1
+    assert "fewer than the 3" in capsys.readouterr().err
+    assert main([*base, "--frames", "3", "--seed", "11", "--overwrite"]) == 1
+    assert "give one" in capsys.readouterr().err
+    old = tmp_path / "old"  # a set from before synth.json
+    shutil.copytree(synth_root, old)
+    (old / "synth.json").unlink()
+    assert main(["synth", str(old), "--frames", "3", "--seed", "11", "--quiet", "--resume"]) == 1
+    assert "needs synth.json" in capsys.readouterr().err
