@@ -259,7 +259,7 @@ def train_full_reference(
     from active.estimators import deterministic_pass
     from detector.checkpoint import save_checkpoint
     from detector.metrics import evaluate
-    from detector.train import train_network
+    from detector.train import discard_resume_state, train_network
     from frustum.store import open_store
 
     if threads > 0:
@@ -267,7 +267,11 @@ def train_full_reference(
     out = Path(run_dir) / "full"
     pool, val, test = (open_store(stores[n]) for n in STORE_NAMES)
     t0 = time.perf_counter()
-    model, hist = train_network(pool, val, cfg.net, cfg.train, seed=int(cfg.loop.seed) + 424242)
+    out.mkdir(parents=True, exist_ok=True)
+    resume = out / "train_state.pt"  # the longest single training of a grid: a kill keeps its epochs
+    model, hist = train_network(
+        pool, val, cfg.net, cfg.train, seed=int(cfg.loop.seed) + 424242, resume_path=resume
+    )
     probs, boxes = deterministic_pass(model, np.asarray(test.maps))
     m = evaluate(probs, boxes, test.labels, test.targets, test.background, list(test.class_names))
     meta = {
@@ -284,6 +288,7 @@ def train_full_reference(
         epochs_run=hist["epochs_run"],
     )
     write_json(out / "metrics.json", m)
+    discard_resume_state(resume)
     return m
 
 

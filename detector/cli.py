@@ -145,6 +145,14 @@ def configure_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     add_device_argument(parser)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--save-every",
+        type=float,
+        default=60.0,
+        metavar="SECONDS",
+        help="keep the training state in OUT.resume at most this often (default 60; 0: every epoch): "
+        "the same command after a kill goes on from there",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -167,7 +175,7 @@ def run_train(args: argparse.Namespace) -> int:
     from detector.infer import predict
     from detector.metrics import evaluate, format_metrics
     from detector.model import NetConfig
-    from detector.train import TrainConfig, train_network
+    from detector.train import TrainConfig, discard_resume_state, train_network
     from frustal import __version__
     from frustum.store import concat_stores, open_store
     from kitti.config import from_dict
@@ -197,8 +205,25 @@ def run_train(args: argparse.Namespace) -> int:
         f"classes {list(tr.class_names)}"
     )
     print(f"net {net_cfg}\ntrain {train_cfg}\ndevice {dev}", flush=True)
-    model, hist = train_network(tr, va, net_cfg, train_cfg, seed=args.seed, progress=not args.quiet)
-    print(f"trained {hist['epochs_run']} epochs (best {hist['best_epoch']}) in {hist['seconds']:.1f} s")
+    if args.save_every < 0:
+        raise ValueError(f"--save-every must be >= 0 seconds, got {args.save_every}")
+    ckpt = Path(args.out)
+    resume = ckpt.with_name(ckpt.name + ".resume")  # the training state, until the checkpoint is written
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    model, hist = train_network(
+        tr,
+        va,
+        net_cfg,
+        train_cfg,
+        seed=args.seed,
+        progress=not args.quiet,
+        resume_path=resume,
+        resume_every_s=args.save_every,
+    )
+    went_on = f", going on from epoch {hist['resumed_from_epoch']}" if hist["resumed_from_epoch"] else ""
+    print(
+        f"trained {hist['epochs_run']} epochs (best {hist['best_epoch']}) in {hist['seconds']:.1f} s{went_on}"
+    )
     if train_cfg.num_threads > 0:
         torch.set_num_threads(train_cfg.num_threads)
     out = predict(model, te.maps)
@@ -212,7 +237,6 @@ def run_train(args: argparse.Namespace) -> int:
         d_max=te.normalisers.get("d_max"),
     )
     print(format_metrics(metrics))
-    ckpt = Path(args.out)
     meta = {
         "class_names": list(tr.class_names),
         "background": tr.background,
@@ -244,6 +268,7 @@ def run_train(args: argparse.Namespace) -> int:
     }
     mpath = ckpt.with_name(ckpt.stem + ".metrics.json")
     mpath.write_text(json.dumps(report, indent=1, default=_json_default) + "\n")
+    discard_resume_state(resume)
     print(f"wrote {ckpt} ({ckpt.stat().st_size / 1e6:.1f} MB) and {mpath}")
     return 0
 

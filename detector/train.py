@@ -11,6 +11,12 @@ for ``patience`` epochs and the best epoch's weights are returned.
 Determinism: ``seed`` seeds the initial weights and dropout (torch.manual_seed) and a separate generator
 for the data order, so the same seed, data and thread count give the same network.
 
+Resuming: with ``resume_path`` the whole training state (weights, optimiser, the data-order, augmentation
+and dropout generators, history, best epoch) is saved there after an epoch (at most every
+``resume_every_s`` seconds, and after the last one), atomically; a later call with the same data, configs
+and seed goes on from the last saved epoch and ends with the network an uninterrupted run gives (same
+thread count). The caller deletes the file once it has saved its result (`discard_resume_state`).
+
 Data: any object with ``.maps (N,2,S,S)`` (float16 memmap is fine), ``.labels (N,)``, ``.targets (N,4)``
 and ``.background`` (int | None) — a `frustum.store.SampleStore` or a small dataclass. The maps are
 converted once per training into one contiguous float32 tensor (memmap reads per batch are slow).
@@ -253,6 +259,72 @@ def augment_intensity(
     return out
 
 
+RESUME_FORMAT = 1
+
+
+def _resume_fingerprint(
+    tr: TensorData, va: TensorData | None, net_cfg: NetConfig, train_cfg: TrainConfig, seed: int, init: bool
+) -> str:
+    """What a saved training state must have been made from: configs (not the thread count), seed, sizes
+    and a hash of the labels, targets and every 97th sample's maps (train and val)."""
+    import hashlib
+    import json
+
+    h = hashlib.sha256()
+    cfg = {k: v for k, v in asdict(train_cfg).items() if k != "num_threads"}
+    h.update(
+        json.dumps([RESUME_FORMAT, cfg, asdict(net_cfg), seed, init], sort_keys=True, default=str).encode()
+    )
+    for d in (tr, va):
+        if d is None:
+            h.update(b"none")
+            continue
+        h.update(str(len(d)).encode())
+        for t in (d.labels, d.targets, d.maps[::97]):
+            h.update(t.contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _load_resume_state(path, fingerprint: str) -> dict | None:
+    """The saved state at `path` when it matches `fingerprint`; None when there is none, it was made from
+    other data or settings (a warning says so; it is replaced), or it cannot be read."""
+    import warnings
+
+    if path is None or not os.path.isfile(path):
+        return None
+    try:
+        # on the CPU: the generators' states must be CPU tensors; weights and optimiser state move to
+        # the network's device when loaded into it
+        st = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a torn or foreign file: start again rather than fail
+        warnings.warn(
+            f"{path}: unreadable training state ({type(e).__name__}: {e}); training from the start",
+            stacklevel=3,
+        )
+        return None
+    if not isinstance(st, dict) or st.get("fingerprint") != fingerprint:
+        warnings.warn(
+            f"{path}: a training state of other data or settings; training from the start", stacklevel=3
+        )
+        return None
+    return st
+
+
+def _save_resume_state(path, state: dict) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def discard_resume_state(path) -> None:
+    """Delete a finished training's saved state (after its result is safely written)."""
+    if path is not None:
+        try:
+            os.remove(path)
+        except FileNotFoundError:
+            pass
+
+
 def train_network(
     train: SampleData,
     val: SampleData | None,
@@ -262,11 +334,16 @@ def train_network(
     init_state: dict[str, torch.Tensor] | None = None,
     progress: bool = False,
     device: str | torch.device | None = None,
+    resume_path: str | os.PathLike | None = None,
+    resume_every_s: float = 60.0,
 ) -> tuple[FrustumNet, dict[str, Any]]:
     """Train one `FrustumNet` on `train`, early-stopping on `val` (if given).
 
     device: where the network trains (`detector.device.resolve_device`; None = ``$FRUSTAL_DEVICE``, else
     a CUDA GPU when there is one). The data stay on the CPU and go over one batch at a time.
+    resume_path: where the training state is kept so that a killed training goes on from its last saved
+    epoch (module doc); saved after an epoch when ``resume_every_s`` have passed since the last save (0:
+    every epoch), and after the last epoch. ``hist["resumed_from_epoch"]`` says where it went on (0: new).
 
     Returns the model (on the CPU, eval mode, best validation epoch's weights; the last epoch's without
     `val`) and a history dict: ``train_loss``, ``val_loss``, ``val_accuracy``, ``val_mse``, ``lr`` (per
@@ -326,12 +403,60 @@ def train_network(
         step = 0
         bar = None
         log_lines = progress and not sys.stderr.isatty()  # a log file gets one line per epoch instead
-        if progress and not log_lines:
+        epoch = 0
+        first = 1
+        finished = False
+        elapsed_before = 0.0
+        fingerprint = None
+        if resume_path is not None:
+            fingerprint = _resume_fingerprint(tr, va, net_cfg, train_cfg, seed, init_state is not None)
+            st = _load_resume_state(resume_path, fingerprint)
+            if st is not None:
+                model.load_state_dict(st["model"])
+                opt.load_state_dict(st["opt"])
+                gen.set_state(st["gen"])
+                aug_gen.set_state(st["aug_gen"])
+                torch.set_rng_state(st["torch_rng"])
+                if dev.type == "cuda" and st.get("cuda_rng") is not None:
+                    torch.cuda.set_rng_state(st["cuda_rng"], dev)
+                hist, best, best_state, best_epoch, bad = (
+                    st["hist"], st["best"], st["best_state"], st["best_epoch"], st["bad"]
+                )  # fmt: skip
+                epoch, step, finished, elapsed_before = st["epoch"], st["step"], st["finished"], st["elapsed"]
+                first = epoch + 1
+                if progress:
+                    print(f"train: going on from epoch {epoch} ({resume_path})", file=sys.stderr, flush=True)
+        resumed_from = epoch
+        last_save = time.perf_counter()
+
+        def save_state(done: bool) -> None:
+            _save_resume_state(
+                resume_path,
+                {
+                    "fingerprint": fingerprint,
+                    "epoch": epoch,
+                    "step": step,
+                    "finished": done,
+                    "elapsed": elapsed_before + time.perf_counter() - t0,
+                    "model": model.state_dict(),
+                    "opt": opt.state_dict(),
+                    "gen": gen.get_state(),
+                    "aug_gen": aug_gen.get_state(),
+                    "torch_rng": torch.get_rng_state(),
+                    "cuda_rng": torch.cuda.get_rng_state(dev) if dev.type == "cuda" else None,
+                    "hist": hist,
+                    "best": best,
+                    "best_state": best_state,
+                    "best_epoch": best_epoch,
+                    "bad": bad,
+                },
+            )
+
+        if progress and not log_lines and not finished:
             from tqdm import tqdm
 
-            bar = tqdm(total=train_cfg.epochs, desc="train", unit="epoch")
-        epoch = 0
-        for epoch in range(1, train_cfg.epochs + 1):
+            bar = tqdm(total=train_cfg.epochs, initial=epoch, desc="train", unit="epoch")
+        for epoch in range(first, 0 if finished else train_cfg.epochs + 1):
             model.train()
             perm = torch.randperm(n, generator=gen)
             run = 0.0
@@ -388,12 +513,18 @@ def train_network(
                 else:
                     el = time.perf_counter() - t0
                     print(f"epoch {epoch}/{train_cfg.epochs} {post} {el:.0f} s", file=sys.stderr, flush=True)
-            if (
+            stop = (
                 va is not None
                 and train_cfg.patience > 0
                 and bad >= train_cfg.patience
                 and (epoch >= train_cfg.min_epochs)
+            )
+            if resume_path is not None and (
+                stop or epoch == train_cfg.epochs or time.perf_counter() - last_save >= resume_every_s
             ):
+                save_state(done=stop or epoch == train_cfg.epochs)
+                last_save = time.perf_counter()
+            if stop:
                 break
         if bar is not None:
             bar.close()
@@ -407,7 +538,8 @@ def train_network(
         hist.update(
             best_epoch=best_epoch,
             epochs_run=epoch,
-            seconds=time.perf_counter() - t0,
+            resumed_from_epoch=resumed_from,
+            seconds=elapsed_before + time.perf_counter() - t0,
             n_train=n,
             seed=seed,
             config=asdict(train_cfg),

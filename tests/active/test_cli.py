@@ -37,6 +37,7 @@ def test_grid_runs_and_resumes(tmp_path, tiny_stores, capsys):
     assert set(info["stores"]) == {"pool", "val", "test"}
     full = json.loads((run / "full" / "metrics.json").read_text())
     assert 0 <= full["accuracy"] <= 1 and full["n_train"] == 240
+    assert not (run / "full" / "train_state.pt").exists()  # kept only until the reference is written
     shas = {}
     for s in ("random", "ensemble-mi"):
         for r in (0, 1):

@@ -27,6 +27,48 @@ def test_train_writes_checkpoint_and_metrics(tiny_checkpoint, capsys):
     assert len(m["history"]["train_loss"]) == m["history"]["epochs_run"] <= 3
 
 
+def test_train_killed_then_run_again_goes_on(tiny_stores, tmp_path, capsys):
+    """kill -9 `frustal train` after a saved epoch; the same command ends with the network and test
+    metrics of an uninterrupted run, and leaves no training state behind."""
+    import subprocess
+    import sys
+    import time
+
+    import torch
+
+    def argv(out):
+        return ["train", str(tiny_stores["train"]), "--val", str(tiny_stores["val"]), "--test",
+                str(tiny_stores["test"]), "--out", str(out), "--epochs", "12", "--patience", "0",
+                "--batch-size", "16", "--threads", "1", "--save-every", "0", "--quiet"]  # fmt: skip
+
+    killed = tmp_path / "killed.pt"
+    state = tmp_path / "killed.pt.resume"
+    proc = subprocess.Popen([sys.executable, "-m", "frustal", *argv(killed)], stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 600
+    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.kill()
+    proc.wait()
+    assert state.exists() and not killed.exists(), "killed too late (or never saved) to test anything"
+    done = torch.load(state, weights_only=True)["epoch"]
+    assert 0 < done < 12
+    before = torch.get_num_threads()
+    try:
+        assert main(argv(killed)) == 0
+        assert f"going on from epoch {done}" in capsys.readouterr().out
+        assert main(argv(tmp_path / "whole.pt")) == 0
+    finally:
+        torch.set_num_threads(before)
+    assert not state.exists() and not (tmp_path / "whole.pt.resume").exists()
+    a, _ = load_checkpoint(killed)
+    b, _ = load_checkpoint(tmp_path / "whole.pt")
+    for k, v in a.state_dict().items():
+        assert torch.equal(v, b.state_dict()[k]), k
+    ma = json.loads((tmp_path / "killed.metrics.json").read_text())["metrics"]
+    mb = json.loads((tmp_path / "whole.metrics.json").read_text())["metrics"]
+    assert ma["accuracy"] == mb["accuracy"] and ma["mse"] == mb["mse"]
+
+
 def test_train_rejects_bad_override(tiny_stores, tmp_path, capsys):
     s = tiny_stores
     rc = main(

@@ -214,3 +214,73 @@ def test_intensity_augmentation_is_deterministic_and_off_by_default(tiny):
     assert h1["train_loss"] != h0["train_loss"]
     with pytest.raises(ValueError, match="intensity_gain"):
         TrainConfig(intensity_gain=-0.1)
+
+
+# --- a killed training goes on from its last saved epoch ----------------------------------------
+
+
+class _Killed(Exception):
+    pass
+
+
+def _resumable_setup(tiny):
+    maps, labels, targets = tiny.make(40, seed=5)
+    data = tiny.Data(maps, labels, targets)
+    val = tiny.Data(*tiny.make(20, seed=6))
+    # dropout, augmentation draws, a cosine rate and early stopping: every piece of state a resume restores
+    tc = TrainConfig(
+        epochs=6, batch_size=8, num_threads=1, patience=4, lr_schedule="cosine", intensity_gain=0.3,
+        intensity_speckle=0.2,
+    )  # fmt: skip
+    return data, val, NetConfig(size=tiny.size), tc
+
+
+def test_killed_training_resumes_to_the_uninterrupted_network(tiny, tmp_path, monkeypatch):
+    import detector.train as dt
+
+    data, val, cfg, tc = _resumable_setup(tiny)
+    ref, ref_hist = train_network(data, val, cfg, tc, seed=3)
+    state = tmp_path / "state.pt"
+    real_save = dt._save_resume_state
+    saves = []
+
+    def save_then_die(path, st):
+        real_save(path, st)
+        saves.append(st["epoch"])
+        if st["epoch"] == 3:
+            raise _Killed  # as if the process were killed right after this save
+
+    monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+    with pytest.raises(_Killed):
+        train_network(data, val, cfg, tc, seed=3, resume_path=state, resume_every_s=0)
+    assert saves == [1, 2, 3]
+    monkeypatch.setattr(dt, "_save_resume_state", real_save)
+    model, hist = train_network(data, val, cfg, tc, seed=3, resume_path=state, resume_every_s=0)
+    assert hist["resumed_from_epoch"] == 3 and ref_hist["resumed_from_epoch"] == 0
+    for k, v in ref.state_dict().items():
+        assert torch.equal(v, model.state_dict()[k]), k
+    for k in ("train_loss", "val_loss", "lr", "best_epoch", "epochs_run"):
+        assert hist[k] == ref_hist[k], k
+    # the finished state is kept until the caller discards it: asked again, the same network, no training
+    again, h2 = train_network(data, val, cfg, tc, seed=3, resume_path=state)
+    assert h2["resumed_from_epoch"] == ref_hist["epochs_run"]
+    for k, v in ref.state_dict().items():
+        assert torch.equal(v, again.state_dict()[k]), k
+    dt.discard_resume_state(state)
+    assert not state.exists()
+
+
+def test_a_state_of_other_settings_is_not_resumed(tiny, tmp_path):
+    data, val, cfg, tc = _resumable_setup(tiny)
+    state = tmp_path / "state.pt"
+    train_network(data, val, cfg, tc, seed=3, resume_path=state)
+    ref, _ = train_network(data, val, cfg, tc, seed=4)
+    with pytest.warns(UserWarning, match="other data or settings"):
+        model, hist = train_network(data, val, cfg, tc, seed=4, resume_path=state)
+    assert hist["resumed_from_epoch"] == 0
+    for k, v in ref.state_dict().items():
+        assert torch.equal(v, model.state_dict()[k]), k
+    state.write_bytes(b"torn")
+    with pytest.warns(UserWarning, match="unreadable training state"):
+        _, hist = train_network(data, val, cfg, tc, seed=4, resume_path=state)
+    assert hist["resumed_from_epoch"] == 0
