@@ -161,16 +161,28 @@ class Estimator:
         return [int(seed) + 7 * e for e in range(self.n_networks)]
 
     def fit(
-        self, train: Any, val: Any, seed: int, init_states: Sequence[dict] | None = None
+        self,
+        train: Any,
+        val: Any,
+        seed: int,
+        init_states: Sequence[dict] | None = None,
+        resume_dir: str | Path | None = None,
     ) -> dict[str, Any]:
-        """Train from scratch (or from ``init_states``, one per network: warm start). Returns timings."""
+        """Train from scratch (or from ``init_states``, one per network: warm start). Returns timings.
+        resume_dir: the networks keep their training states there (`detector.train.train_network`), so a
+        killed fit goes on where it was; the caller deletes it after saving the networks."""
         from detector.train import train_network
 
         self.models = []
         hists = []
+        if resume_dir is not None:
+            Path(resume_dir).mkdir(parents=True, exist_ok=True)
         for e, s in enumerate(self.member_seeds(seed)):
             init = None if init_states is None else init_states[e]
-            m, h = train_network(train, val, self.net_cfg, self.train_cfg, seed=s, init_state=init)
+            rp = None if resume_dir is None else Path(resume_dir) / f"member_seed{s}.state"
+            m, h = train_network(
+                train, val, self.net_cfg, self.train_cfg, seed=s, init_state=init, resume_path=rp
+            )
             self.models.append(m)
             hists.append(h)
         return {"histories": hists}
@@ -270,10 +282,15 @@ class EnsembleEstimator(Estimator):
         return self.E
 
     def fit(
-        self, train: Any, val: Any, seed: int, init_states: Sequence[dict] | None = None
+        self,
+        train: Any,
+        val: Any,
+        seed: int,
+        init_states: Sequence[dict] | None = None,
+        resume_dir: str | Path | None = None,
     ) -> dict[str, Any]:
         if init_states is not None:  # warm start: members fine-tune from their own previous weights
-            return super().fit(train, val, seed, init_states)
+            return super().fit(train, val, seed, init_states, resume_dir)
         from detector.train import train_ensemble
 
         models, hists = train_ensemble(
@@ -285,6 +302,7 @@ class EnsembleEstimator(Estimator):
             seeds=self.member_seeds(seed),
             strategy=self.strategy,
             return_history=True,
+            resume_dir=resume_dir,
         )
         self.models = list(models)
         return {"histories": hists}

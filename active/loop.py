@@ -6,7 +6,9 @@ with the networks of step k-1 (estimator -> ``probs`` (N, C, S) -> query functio
 k-1 networks), evaluates on the test store with the fair protocol and commits everything of the step in
 one ledger transaction. The networks of the newest finished step stay on disk (checkpoint hashes in the
 ledger), so a resumed run scores with exactly the networks it would have used; a missing or altered
-checkpoint is rebuilt by retraining that step deterministically from the ledger's labels.
+checkpoint is rebuilt by retraining that step deterministically from the ledger's labels. While a step
+trains, each network keeps its training state in ``step_NNN.training/`` beside the checkpoints, so a run
+killed in the middle of an ensemble keeps its finished members and the others' saved epochs.
 
 Seeds: repeat r has seed ``loop.seed + 1000 r``; the initial set depends on it only (the same for every
 strategy of a repeat: a paired comparison), training and query randomness on (seed, step).
@@ -39,6 +41,13 @@ def ledger_path(run_dir: str | Path, strategy: str, repeat: int) -> Path:
 
 def checkpoint_dir(run_dir: str | Path, strategy: str, repeat: int, step: int) -> Path:
     return Path(run_dir) / "checkpoints" / f"{strategy}__r{repeat}" / f"step_{step:03d}"
+
+
+def training_dir(run_dir: str | Path, strategy: str, repeat: int, step: int) -> Path:
+    """Where a step's networks keep their training states while they train (a killed step goes on from
+    them with the same labels: the queries are a deterministic function of the ledger); removed once the
+    step is committed."""
+    return checkpoint_dir(run_dir, strategy, repeat, step).with_name(f"step_{step:03d}.training")
 
 
 def derive_seed(*parts: int) -> int:
@@ -190,7 +199,8 @@ class ActiveRun:
         est.train_cfg = self.train_config_for(len(train.labels))
         init = previous.states() if (self.cfg.loop.warm_start and previous is not None) else None
         t0 = time.perf_counter()
-        est.fit(train, self.val, seed=derive_seed(self.seed, step, 1), init_states=init)
+        resume = training_dir(self.run_dir, self.strategy.name, self.repeat, step)
+        est.fit(train, self.val, seed=derive_seed(self.seed, step, 1), init_states=init, resume_dir=resume)
         return est, time.perf_counter() - t0
 
     def _checkpoint_meta(self) -> dict[str, Any]:
@@ -219,6 +229,9 @@ class ActiveRun:
             prev = self.estimator_for(step - 1) if (self.cfg.loop.warm_start and step > 0) else None
             est, _ = self._fit(step, self._training_set(step), prev)
             est.save(folder, self._checkpoint_meta())
+            shutil.rmtree(
+                training_dir(self.run_dir, self.strategy.name, self.repeat, step), ignore_errors=True
+            )
         self._estimator, self._estimator_step = est, step
         return est
 
@@ -314,6 +327,7 @@ class ActiveRun:
             step, answers.samples, answers.labels, row, arrays, answers=answers.as_rows() if person else None
         )
         self._estimator, self._estimator_step = est, step
+        shutil.rmtree(training_dir(self.run_dir, self.strategy.name, self.repeat, step), ignore_errors=True)
         if self.cfg.loop.keep_checkpoints == "last" and step > 0:
             old = checkpoint_dir(self.run_dir, self.strategy.name, self.repeat, step - 1)
             shutil.rmtree(old, ignore_errors=True)

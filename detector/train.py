@@ -556,12 +556,18 @@ AUTO_PROCESS_MIN_SAMPLE_EPOCHS = 50_000
 
 
 def _member_worker(
-    tr: TensorData, va: TensorData | None, net_cfg: NetConfig, train_cfg: TrainConfig, seed: int, device: str
+    tr: TensorData,
+    va: TensorData | None,
+    net_cfg: NetConfig,
+    train_cfg: TrainConfig,
+    seed: int,
+    device: str,
+    resume_path: str | None = None,
 ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     # Runs in a spawned process; one intra-op thread so that W workers use W cores without contention.
     torch.set_num_threads(1)
     cfg = TrainConfig(**{**asdict(train_cfg), "num_threads": 1})
-    model, hist = train_network(tr, va, net_cfg, cfg, seed=seed, device=device)
+    model, hist = train_network(tr, va, net_cfg, cfg, seed=seed, device=device, resume_path=resume_path)
     return {k: v.clone() for k, v in model.state_dict().items()}, hist
 
 
@@ -576,8 +582,13 @@ def train_ensemble(
     workers: int = 0,
     return_history: bool = False,
     device: str | torch.device | None = None,
+    resume_dir: str | os.PathLike | None = None,
 ) -> list[FrustumNet] | tuple[list[FrustumNet], list[dict[str, Any]]]:
     """Train `members` networks that differ only in their seed (init weights, dropout, data order).
+
+    resume_dir: each member keeps its training state there (`member_seed<S>.state`, see `train_network`),
+    so a killed ensemble training keeps its finished members and goes on with the others where they
+    were; the caller deletes the folder once it has saved the members.
 
     strategy: "sequential" (one after the other, torch's threads as set in `train_cfg`), "processes"
     (`workers` spawned single-thread worker processes, each training whole members; the data are shared
@@ -605,9 +616,13 @@ def train_ensemble(
     va = to_tensors(val, limit=train_cfg.val_max) if val is not None and len(val.labels) else None
     models: list[FrustumNet] = []
     hists: list[dict[str, Any]] = []
+    paths: list[str | None] = [None] * members
+    if resume_dir is not None:
+        os.makedirs(resume_dir, exist_ok=True)
+        paths = [os.path.join(resume_dir, f"member_seed{s}.state") for s in seeds]
     if strategy == "sequential":
-        for s in seeds:
-            m, h = train_network(tr, va, net_cfg, train_cfg, seed=s, device=dev)
+        for s, rp in zip(seeds, paths):
+            m, h = train_network(tr, va, net_cfg, train_cfg, seed=s, device=dev, resume_path=rp)
             models.append(m)
             hists.append(h)
     else:
@@ -620,7 +635,10 @@ def train_ensemble(
         from kitti.workers import process_pool
 
         with process_pool(nw, tmp.get_context("spawn")) as ex:
-            futs = [ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s, str(dev)) for s in seeds]
+            futs = [
+                ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s, str(dev), rp)
+                for s, rp in zip(seeds, paths)
+            ]
             for f in futs:
                 state, h = f.result()
                 m = FrustumNet(net_cfg)

@@ -156,3 +156,4 @@ def test_kill_at_random_moments(tmp_path, tiny_stores, opened):
     run.run()
     rows, _ = _check_invariants(path, None)
     assert [r["step"] for r in rows] == list(range(STEPS + 1))
+    assert not list((run_dir / "checkpoints").rglob("*.training"))  # every step's states were removed

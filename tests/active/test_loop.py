@@ -163,9 +163,9 @@ def test_warm_start_fine_tunes_the_previous_networks(tmp_path, opened, monkeypat
     seen = []
     real = est_mod.Estimator.fit
 
-    def spy(self, train, val, seed, init_states=None):
+    def spy(self, train, val, seed, init_states=None, resume_dir=None):
         seen.append(init_states is not None)
-        return real(self, train, val, seed, init_states)
+        return real(self, train, val, seed, init_states, resume_dir)
 
     monkeypatch.setattr(est_mod.Estimator, "fit", spy)
     monkeypatch.setattr(est_mod.EnsembleEstimator, "fit", lambda self, *a, **k: spy(self, *a, **k))
@@ -180,3 +180,57 @@ def test_warm_start_fine_tunes_the_previous_networks(tmp_path, opened, monkeypat
     )
     assert run.run() == 2
     assert seen == [False, True, True]
+
+
+def test_a_killed_ensemble_step_keeps_its_finished_members(tmp_path, opened, monkeypatch):
+    """Killed after the first member of step 1 finished: the resumed step keeps that member (its saved
+    state sits in step_001.training/), ends as an uninterrupted run does, and removes the folder."""
+    import os
+
+    import detector.train as dt
+    from active.loop import training_dir
+
+    cfg = tiny_config(steps=1)
+    real_save = dt._save_resume_state
+    seen = []
+
+    class Killed(Exception):
+        pass
+
+    def save_then_die(path, st):
+        real_save(path, st)
+        if st["finished"] and "step_001.training" in str(path):
+            seen.append(path)
+            raise Killed
+
+    monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+    run = ActiveRun(
+        tmp_path / "run", "ensemble-entropy", 0, cfg, opened["pool"], opened["val"], opened["test"]
+    )
+    with pytest.raises(Killed):
+        run.run()
+    run.close()
+    folder = training_dir(tmp_path / "run", "ensemble-entropy", 0, 1)
+    assert [p.name for p in folder.iterdir()] == [os.path.basename(seen[0])]
+    assert not training_dir(tmp_path / "run", "ensemble-entropy", 0, 0).exists()  # step 0: committed
+    monkeypatch.setattr(dt, "_save_resume_state", real_save)
+    again = ActiveRun(
+        tmp_path / "run", "ensemble-entropy", 0, cfg, opened["pool"], opened["val"], opened["test"]
+    )
+    assert again.run() == 1
+    again.close()
+    assert not folder.exists()
+    ref = ActiveRun(
+        tmp_path / "ref", "ensemble-entropy", 0, cfg, opened["pool"], opened["val"], opened["test"]
+    )
+    ref.run()
+    ref.close()
+    with (
+        Ledger(ledger_path(tmp_path / "run", "ensemble-entropy", 0)) as a,
+        Ledger(ledger_path(tmp_path / "ref", "ensemble-entropy", 0)) as b,
+    ):
+        for x, y in zip(a.labelled(), b.labelled()):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(a.array(1, "test_probs"), b.array(1, "test_probs"))
+        # every member's test predictions: the kept member and the retrained one
+        np.testing.assert_array_equal(a.array(1, "test_probs_samples"), b.array(1, "test_probs_samples"))

@@ -284,3 +284,36 @@ def test_a_state_of_other_settings_is_not_resumed(tiny, tmp_path):
     with pytest.warns(UserWarning, match="unreadable training state"):
         _, hist = train_network(data, val, cfg, tc, seed=4, resume_path=state)
     assert hist["resumed_from_epoch"] == 0
+
+
+@pytest.mark.parametrize("strategy", ["sequential", "processes"])
+def test_killed_ensemble_keeps_its_finished_members(tiny, tmp_path, monkeypatch, strategy):
+    import detector.train as dt
+
+    data, val, cfg, tc = _resumable_setup(tiny)
+    tc = dataclasses.replace(tc, epochs=3)
+    kw = dict(members=3, seeds=[5, 6, 7], return_history=True)
+    ref, _ = train_ensemble(data, val, cfg, tc, strategy="sequential", **kw)
+    folder = tmp_path / "members"
+    if strategy == "sequential":  # killed in-process right after the second member's last save
+        real_save = dt._save_resume_state
+
+        def save_then_die(path, st):
+            real_save(path, st)
+            if st["finished"] and str(path).endswith("member_seed6.state"):
+                raise _Killed
+
+        monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+        with pytest.raises(_Killed):
+            train_ensemble(data, val, cfg, tc, strategy="sequential", resume_dir=folder, **kw)
+        monkeypatch.setattr(dt, "_save_resume_state", real_save)
+        assert sorted(p.name for p in folder.iterdir()) == ["member_seed5.state", "member_seed6.state"]
+    else:  # the workers write the states too: trained once, asked again
+        train_ensemble(data, val, cfg, tc, strategy="processes", workers=2, resume_dir=folder, **kw)
+        assert len(list(folder.iterdir())) == 3
+    models, hists = train_ensemble(data, val, cfg, tc, strategy="sequential", resume_dir=folder, **kw)
+    went_on = [h["resumed_from_epoch"] for h in hists]
+    assert went_on == ([3, 3, 0] if strategy == "sequential" else [3, 3, 3])
+    for a, b in zip(ref, models):
+        for k, v in a.state_dict().items():
+            assert torch.equal(v, b.state_dict()[k]), k
