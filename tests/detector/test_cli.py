@@ -38,7 +38,7 @@ def test_train_killed_then_run_again_goes_on(tiny_stores, tmp_path, capsys):
 
     def argv(out):
         return ["train", str(tiny_stores["train"]), "--val", str(tiny_stores["val"]), "--test",
-                str(tiny_stores["test"]), "--out", str(out), "--epochs", "12", "--patience", "0",
+                str(tiny_stores["test"]), "--out", str(out), "--epochs", "30", "--patience", "0",
                 "--batch-size", "16", "--threads", "1", "--save-every", "0", "--quiet"]  # fmt: skip
 
     killed = tmp_path / "killed.pt"
@@ -51,7 +51,7 @@ def test_train_killed_then_run_again_goes_on(tiny_stores, tmp_path, capsys):
     proc.wait()
     assert state.exists() and not killed.exists(), "killed too late (or never saved) to test anything"
     done = torch.load(state, weights_only=True)["epoch"]
-    assert 0 < done < 12
+    assert 0 < done < 30
     before = torch.get_num_threads()
     try:
         assert main(argv(killed)) == 0
