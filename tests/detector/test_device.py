@@ -147,6 +147,40 @@ def test_an_ensemble_on_the_gpu_trains_its_members_in_turn() -> None:
     assert not torch.equal(models[0].box_out.weight, models[1].box_out.weight)
 
 
+@needs_cuda
+def test_a_killed_gpu_training_resumes_to_the_uninterrupted_network(tmp_path, monkeypatch) -> None:
+    """The resume state on a GPU: the CUDA generator (dropout) is saved and restored with the rest."""
+    import detector.train as dt
+
+    monkeypatch.setattr(torch.backends.cudnn, "deterministic", True)
+    monkeypatch.setattr(torch.backends.cudnn, "benchmark", False)
+    tc = TrainConfig(epochs=5, batch_size=32, patience=0, lr_schedule="cosine")
+    ref, ref_hist = train_network(_data(), _data(48, seed=1), _net(), tc, seed=0, device="cuda")
+    state = tmp_path / "state.pt"
+    real_save = dt._save_resume_state
+
+    class Killed(Exception):
+        pass
+
+    def save_then_die(path, st):
+        real_save(path, st)
+        if st["epoch"] == 2:
+            raise Killed
+
+    monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+    with pytest.raises(Killed):
+        train_network(_data(), _data(48, seed=1), _net(), tc, seed=0, device="cuda", resume_path=state,
+                      resume_every_s=0)  # fmt: skip
+    monkeypatch.setattr(dt, "_save_resume_state", real_save)
+    model, hist = train_network(
+        _data(), _data(48, seed=1), _net(), tc, seed=0, device="cuda", resume_path=state
+    )
+    assert hist["resumed_from_epoch"] == 2
+    for k, v in ref.state_dict().items():
+        torch.testing.assert_close(model.state_dict()[k], v, atol=1e-6, rtol=1e-5, msg=k)
+    assert hist["train_loss"] == pytest.approx(ref_hist["train_loss"], rel=1e-5)
+
+
 def test_cpu_inference_batches_shrink_only_for_large_maps() -> None:
     from detector.device import CPU_ACTIVATION_BUDGET, inference_batch
 
