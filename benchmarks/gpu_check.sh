@@ -1,8 +1,8 @@
 #!/bin/sh
 # The prepared check for a GPU machine (the `device` tool lends one to some sessions, 15 minutes in all):
 # frustal's CUDA paths (tests/detector/test_device.py: training, a killed training resumed, inference,
-# MC-dropout, ensembles on the
-# GPU) and the paper net's speed there against the same machine's CPU (benchmarks/bench_device.py).
+# MC-dropout, ensembles on the GPU) and the paper net's speed there against the same machine's CPU
+# (benchmarks/bench_device.py).
 # It needs only torch, numpy, PyYAML and pytest, which that machine's image has (no open3d: no synthesis).
 #
 #   sh benchmarks/gpu_check.sh [OUTDIR]          # on the device: run(command="sh benchmarks/gpu_check.sh $OUT")
