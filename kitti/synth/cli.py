@@ -3,6 +3,7 @@
 OUT/synth.json records what the frames are made with (seed, shadows, camera step, frustal's version), so
 that ``--resume`` can finish a killed run, or make a set longer, without mixing frames of two settings:
 frames already written whole are kept (frame i depends only on the seed and i) and the rest are made.
+A longer set (a larger ``--frames``) gets the train/val split of its new size, drawn anew.
 """
 
 from __future__ import annotations
