@@ -98,7 +98,7 @@ def _grid(args: argparse.Namespace) -> int:
 
 def _grid_locked(args: argparse.Namespace) -> int:
     from active.config import load_config
-    from active.runner import prepare_run, run_grid
+    from active.runner import prepare_run, run_grid, worker_threads
 
     overrides = list(args.overrides)
     if args.warm_start:
@@ -110,8 +110,7 @@ def _grid_locked(args: argparse.Namespace) -> int:
         profile = json.loads(rj.read_text()).get("profile", "quick") if rj.is_file() else "quick"
     cfg = load_config(profile, overrides)
     workers = args.workers if args.workers is not None else cfg.workers
-    if args.threads < 0:
-        raise ValueError(f"--threads must be >= 0 (0 = cores // workers), got {args.threads}")
+    worker_threads(max(1, workers), args.threads)  # a bad --threads fails here, before any store is built
     strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
     if args.repeats < 1:
         raise ValueError("--repeats must be >= 1")

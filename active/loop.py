@@ -203,6 +203,10 @@ class ActiveRun:
         est.fit(train, self.val, seed=derive_seed(self.seed, step, 1), init_states=init, resume_dir=resume)
         return est, time.perf_counter() - t0
 
+    def _drop_training_states(self, step: int) -> None:
+        """Remove a step's training states once its networks are saved (`training_dir`)."""
+        shutil.rmtree(training_dir(self.run_dir, self.strategy.name, self.repeat, step), ignore_errors=True)
+
     def _checkpoint_meta(self) -> dict[str, Any]:
         return {
             "class_names": self.class_names,
@@ -229,9 +233,7 @@ class ActiveRun:
             prev = self.estimator_for(step - 1) if (self.cfg.loop.warm_start and step > 0) else None
             est, _ = self._fit(step, self._training_set(step), prev)
             est.save(folder, self._checkpoint_meta())
-            shutil.rmtree(
-                training_dir(self.run_dir, self.strategy.name, self.repeat, step), ignore_errors=True
-            )
+            self._drop_training_states(step)
         self._estimator, self._estimator_step = est, step
         return est
 
@@ -327,7 +329,7 @@ class ActiveRun:
             step, answers.samples, answers.labels, row, arrays, answers=answers.as_rows() if person else None
         )
         self._estimator, self._estimator_step = est, step
-        shutil.rmtree(training_dir(self.run_dir, self.strategy.name, self.repeat, step), ignore_errors=True)
+        self._drop_training_states(step)
         if self.cfg.loop.keep_checkpoints == "last" and step > 0:
             old = checkpoint_dir(self.run_dir, self.strategy.name, self.repeat, step - 1)
             shutil.rmtree(old, ignore_errors=True)

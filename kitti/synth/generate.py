@@ -213,7 +213,6 @@ def _existing_stats(root: Path, index: int) -> dict:
     paths = frame_paths(root, f"{index:06d}")
     labels = read_labels(paths["label_2"])
     return {
-        "index": index,
         "skipped": True,
         "bytes": sum(p.stat().st_size for p in paths.values()),
         "types": [str(t) for t in labels.type],
@@ -226,7 +225,6 @@ def _work(args: tuple[str, int, int, SynthConfig]) -> dict:
     frame = generate_frame(seed, index, cfg)
     nbytes = write_frame(Path(root), f"{index:06d}", frame)
     st = dict(frame.stats)
-    st["index"] = index
     st["bytes"] = nbytes
     st["types"] = [str(t) for t in frame.labels.type]
     st["n_dontcare"] = len(frame.labels.dontcare)
