@@ -109,13 +109,18 @@ CPU_ACTIVATION_BUDGET = 64 * 2**20
 DEFAULT_INFERENCE_BATCH = 512
 
 
+def cpu_batch_cap(net_cfg: Any, batch_size: int, device: torch.device) -> int:
+    """`batch_size`, on the CPU cut so that a conv layer's output for the batch (channels x S x S float32)
+    fits `CPU_ACTIVATION_BUDGET` (elsewhere, or without a net config, unchanged)."""
+    if device.type != "cpu" or net_cfg is None:
+        return int(batch_size)
+    per_sample = 4 * int(getattr(net_cfg, "channels", 32)) * int(getattr(net_cfg, "size", 32)) ** 2
+    return max(1, min(int(batch_size), CPU_ACTIVATION_BUDGET // per_sample))
+
+
 def inference_batch(net_cfg: Any, batch_size: int | None, device: torch.device) -> int:
-    """The batch of an inference pass: `batch_size` when given; else `DEFAULT_INFERENCE_BATCH`, on the CPU
-    cut so that a conv layer's output for the batch (channels x S x S float32) fits
-    `CPU_ACTIVATION_BUDGET`. S=32 networks keep 512; the paper's S=100 gets 52."""
+    """The batch of an inference pass: `batch_size` when given; else `DEFAULT_INFERENCE_BATCH`, cut on the
+    CPU by `cpu_batch_cap`. S=32 networks keep 512; the paper's S=100 gets 52."""
     if batch_size is not None:
         return int(batch_size)
-    if device.type != "cpu" or net_cfg is None:
-        return DEFAULT_INFERENCE_BATCH
-    per_sample = 4 * int(getattr(net_cfg, "channels", 32)) * int(getattr(net_cfg, "size", 32)) ** 2
-    return max(1, min(DEFAULT_INFERENCE_BATCH, CPU_ACTIVATION_BUDGET // per_sample))
+    return cpu_batch_cap(net_cfg, DEFAULT_INFERENCE_BATCH, device)

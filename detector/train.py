@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from detector.device import CPU_ACTIVATION_BUDGET, resolve_device
+from detector.device import cpu_batch_cap, resolve_device
 from detector.model import FrustumNet, NetConfig
 
 
@@ -214,10 +214,7 @@ def _validate(
     n = len(data)
     tot_ce = tot_se = 0.0
     n_obj = correct = 0
-    bs = cfg.eval_batch_size
-    if dev.type == "cpu":  # large maps: smaller batches than configured (detector.device.inference_batch)
-        per_sample = 4 * model.cfg.channels * model.cfg.size**2
-        bs = max(1, min(bs, CPU_ACTIVATION_BUDGET // per_sample))
+    bs = cpu_batch_cap(model.cfg, cfg.eval_batch_size, dev)  # large maps: smaller batches on the CPU
     for i in range(0, n, bs):
         x = data.maps[i : i + bs].to(dev)
         if channels_last:
