@@ -96,27 +96,27 @@ def main(argv: list[str] | None = None) -> int:
     ort_note = None
     try:
         import onnxruntime as ort
+        import onnxruntime.backend  # noqa: F401  (the submodule, reached as ort.backend)
     except ImportError:
         ort = None
         ort_note = "onnxruntime not installed (pip install onnxruntime): cv2.dnn only"
     if ort is not None:
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = args.threads
-        so.inter_op_num_threads = 1
-        sess = ort.InferenceSession(str(card.model), so, providers=["CPUExecutionProvider"])
-        name = sess.get_inputs()[0].name
+        # the ONNX backend API: the CPU provider (the only one of a CPU build) with the same thread count
+        rep = ort.backend.prepare(
+            str(card.model), device="CPU", intra_op_num_threads=args.threads, inter_op_num_threads=1
+        )
 
         def ort_detect(img: np.ndarray):
             b, tr = src.blob(img)
-            outs = sess.run(None, {name: b})
+            outs = rep.run(b)
             xyxy, scores, cls = DECODERS.get(card.decoder)(outs, card)
             return postprocess(xyxy, scores, cls, tr, card, img.shape[1], img.shape[0])
 
-        record("onnxruntime", "forward", _time(lambda: sess.run(None, {name: blob}), args.runs))
+        record("onnxruntime", "forward", _time(lambda: rep.run(blob), args.runs))
         record("onnxruntime", "pipeline", _time(lambda: ort_detect(next_image()), args.runs))
         # same answers from both backends
         ref = src.forward(blob)[0]
-        got = sess.run(None, {name: blob})[0]
+        got = rep.run(blob)[0]
         max_diff = float(np.abs(ref - got).max())
     else:
         max_diff = None
