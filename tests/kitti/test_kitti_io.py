@@ -147,6 +147,35 @@ def test_image_round_trip(tmp_path: Path) -> None:
     assert image_size(ds_img) == (51, 37)
 
 
+def test_png_encoding_decodes_to_the_same_pixels(monkeypatch: pytest.MonkeyPatch) -> None:
+    import builtins
+    import io
+
+    from PIL import Image
+
+    from kitti.image import encode_png
+
+    pytest.importorskip("isal", reason="isal (ISA-L's deflate) not installed: OpenCV's encoder alone")
+    rng = np.random.default_rng(2)
+    img = rng.integers(0, 256, (29, 45, 3), dtype=np.uint8)
+    img[:, :20] = img[:, :1]  # runs, as the sky and walls of a synthetic frame have
+    fast = encode_png(img)
+    assert fast.startswith(b"\x89PNG\r\n\x1a\n")
+    # an independent decoder (Pillow) checks the chunks' CRCs and the zlib stream
+    np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(fast)).convert("RGB")), img)
+    real_import = builtins.__import__
+
+    def no_isal(name, *args, **kw):
+        if name.startswith("isal"):
+            raise ImportError(name)
+        return real_import(name, *args, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_isal)
+    slow = encode_png(img)  # OpenCV's encoder where isal is not installed
+    assert slow != fast
+    np.testing.assert_array_equal(np.asarray(Image.open(io.BytesIO(slow)).convert("RGB")), img)
+
+
 def test_box3d_corners_known_box() -> None:
     c = kitti.box3d_corners([[2.0, 1.0, 4.0]], [[1.0, 1.5, 10.0]], [np.pi / 2])[0]
     # rotated by 90 deg: length runs along -z, width along x
