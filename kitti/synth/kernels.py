@@ -443,15 +443,22 @@ def sky_at(d0, d1, d2, lp, seed, tex):
     thr = F(0.2) if lp[_L_OVER] > 0 else F(0.55)
     cov = min(max((F(0.6) * n1 + F(0.4) * n2 - thr) * F(3.0), F(0.0)), F(1.0))
     cl = F(0.8) + F(0.3) * n2
-    out = np.empty(3, dtype=np.float32)
-    for c in range(3):
-        hz = np.float32(lp[_L_HOR + c])
-        zn = np.float32(lp[_L_ZEN + c])
-        v = hz * (F(1.0) - t) + zn * t
-        v += np.float32(lp[_L_SUNRGB + c]) * sk
-        cloud = (F(0.97) if c == 2 else F(0.95)) * cl
-        out[c] = v * (F(1.0) - cov) + cloud * cov
-    return out[0], out[1], out[2]
+    # three scalars, not a small array: an allocation a sky pixel cost more than its shading
+    return (
+        _sky_channel(lp, 0, t, sk, F(0.95) * cl, cov),
+        _sky_channel(lp, 1, t, sk, F(0.95) * cl, cov),
+        _sky_channel(lp, 2, t, sk, F(0.97) * cl, cov),
+    )
+
+
+@_jit_inline
+def _sky_channel(lp, c, t, sk, cloud, cov):
+    """One colour channel of `sky_at`: the horizon -> zenith blend, the sun's glow, the clouds."""
+    hz = np.float32(lp[_L_HOR + c])
+    zn = np.float32(lp[_L_ZEN + c])
+    v = hz * (F(1.0) - t) + zn * t
+    v += np.float32(lp[_L_SUNRGB + c]) * sk
+    return v * (F(1.0) - cov) + cloud * cov
 
 
 @_jit
@@ -590,12 +597,14 @@ def shadow_rays(tri, ndl, p, nrm, W, ss, R, T):
     """Shadow rays of the hit pixels on every ss-th row and column that face the sun: (pixel (K,)
     int64, origins (K,3) float32 in the velodyne frame, 3 cm off the surface)."""
     n = len(tri)
-    pix = np.empty(n, dtype=np.int64)
+    H = n // W
+    pix = np.empty(-(-H // ss) * -(-W // ss), dtype=np.int64)
     k = 0
-    for i in range(n):
-        if tri[i] >= 0 and (i // W) % ss == 0 and (i % W) % ss == 0 and ndl[i] > 0:
-            pix[k] = i
-            k += 1
+    for v in range(0, H, ss):  # the grid's pixels only: no division a pixel
+        for i in range(v * W, (v + 1) * W, ss):
+            if tri[i] >= 0 and ndl[i] > 0:
+                pix[k] = i
+                k += 1
     org = np.empty((k, 3), dtype=np.float32)
     off = F(0.03)
     for j in range(k):

@@ -158,3 +158,20 @@ def test_box_count_and_visible_boxes_equal_numpy() -> None:
         ys, xs = np.nonzero(inst == k)
         want = [xs.min(), ys.min(), xs.max(), ys.max()] if len(xs) else [-1, -1, -1, -1]
         assert boxes[k].tolist() == want
+
+
+@pytest.mark.parametrize(("W", "H", "ss"), [(7, 5, 2), (8, 6, 2), (5, 3, 1)])
+def test_shadow_rays_pick_the_grid_pixels_that_face_the_sun(W: int, H: int, ss: int) -> None:
+    rng = np.random.default_rng(W * H)
+    n = W * H
+    tri = np.where(rng.random(n) < 0.7, rng.integers(0, 9, n), -1).astype(np.int64)
+    ndl = np.where(rng.random(n) < 0.6, rng.random(n), 0.0).astype(np.float32)
+    p = rng.normal(size=(n, 3)).astype(np.float32)
+    nrm = rng.normal(size=(n, 3)).astype(np.float32)
+    R, T = np.eye(3, dtype=np.float32)[[1, 2, 0]], np.array([0.5, -1.0, 2.0], np.float32)
+    pix, org = K.shadow_rays(tri, ndl, p, nrm, W, ss, R, T)
+    v, u = np.divmod(np.arange(n), W)
+    want = np.nonzero((tri >= 0) & (v % ss == 0) & (u % ss == 0) & (ndl > 0))[0]
+    np.testing.assert_array_equal(pix, want)
+    q = p[want] + np.float32(0.03) * nrm[want]
+    np.testing.assert_allclose(org, q @ R.T + T, rtol=0, atol=1e-6)
