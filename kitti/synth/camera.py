@@ -269,12 +269,15 @@ def _coarse_index(width: int, height: int, step: int = 1):
     return coarse_full, (Hc, Wc), nb, rays, o3d.core.Tensor.from_numpy(rays)
 
 
-def _surface_groups(mesh: SceneMesh, fn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each triangle's plane offset n . v0 (F,) float64 (W frame, metres) and surface group (F,) int64:
-    triangles of one group share plane, material, colour and instance (a flat surface whose interior
-    pixels need no ray of their own)."""
-    v0 = mesh.vertices[mesh.faces[:, 0]]
-    off = np.einsum("ij,ij->i", fn.astype(np.float64), v0)
+def _plane_offsets(mesh: SceneMesh, fn: np.ndarray) -> np.ndarray:
+    """Each triangle's plane offset n . v0 (F,) float64 (W frame, metres), n its unit normal (F,3)."""
+    return np.einsum("ij,ij->i", fn.astype(np.float64), mesh.vertices[mesh.faces[:, 0]])
+
+
+def _surface_hash(mesh: SceneMesh, fn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each triangle's plane offset (`_plane_offsets`) and a hash (F,) int64 of its rounded plane,
+    material, colour and instance (`kernels.surface_hash` computes the same from the offsets)."""
+    off = _plane_offsets(mesh, fn)
     cols = [
         np.round(fn * 2000).astype(np.int64),
         np.round(off * 200)[:, None].astype(np.int64),
@@ -286,6 +289,14 @@ def _surface_groups(mesh: SceneMesh, fn: np.ndarray) -> tuple[np.ndarray, np.nda
     with np.errstate(over="ignore"):
         for c in np.concatenate(cols, axis=1).T:  # polynomial hash of the row (collisions ~2^-64)
             h = h * np.int64(1000003) + c
+    return off, h
+
+
+def _surface_groups(mesh: SceneMesh, fn: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each triangle's plane offset (`_surface_hash`) and surface group (F,) int64: triangles of one
+    group share plane, material, colour and instance (a flat surface whose interior pixels need no ray
+    of their own)."""
+    off, h = _surface_hash(mesh, fn)
     _, group = np.unique(h, return_inverse=True)
     return off, group.astype(np.int64)
 
@@ -564,12 +575,15 @@ def _render_compiled(scene, mesh, road, light, seed, size, shadows, timings, ste
     W_, H_ = -(-W_out // step), -(-H_out // step)
     n = W_ * H_
     cc = _camera_cache(W_, H_, step)
-    fn, vn = _normals(mesh)
+    fn, vn = K.normals(mesh.vertices, mesh.faces)
     smooth_f = SMOOTH[mesh.mat]
     # primary rays: the coarse grid, plane intersections of flat interiors, exact casts of the rest
     _, _, _, _, ctensor = _coarse_index(W_, H_, step)
     ct, cprim, cuv = _coarse_hits(scene, ctensor)
-    off, group = _surface_groups(mesh, fn)
+    # the plane offsets by numpy's einsum (its order of the three products), the surface hash compiled:
+    # fill_primary needs only which triangles share a surface, not `_surface_groups`' numbering
+    off = _plane_offsets(mesh, fn)
+    group = K.surface_hash(fn, off, mesh.mat, mesh.instance, mesh.colour)
     t = np.empty(n, dtype=np.float32)
     tri = np.empty(n, dtype=np.int64)
     uv = np.empty((n, 2), dtype=np.float32)

@@ -483,21 +483,87 @@ def value_noise_points(x, y, scale, seed, tex):
 
 
 @_jit
-def fill_primary(W, H, ct, cprim, cuv, group, smooth_f, fn, off, dirs_W, o64, t, tri, uv):
+def normals(vertices, faces):
+    """`kitti.synth.camera._normals`: unit face normals (F,3) and area-weighted unit vertex normals
+    (V,3), float32, of vertices (V,3) float64 and faces (F,3) (the same float64 sums in the same order:
+    np.cross's products, bincount's face order a vertex slot at a time, the norm's (x0² + x1²) + x2²)."""
+    nf, nv = len(faces), len(vertices)
+    fn = np.empty((nf, 3))
+    for i in range(nf):
+        i0, i1, i2 = faces[i, 0], faces[i, 1], faces[i, 2]
+        a0 = vertices[i1, 0] - vertices[i0, 0]
+        a1 = vertices[i1, 1] - vertices[i0, 1]
+        a2 = vertices[i1, 2] - vertices[i0, 2]
+        b0 = vertices[i2, 0] - vertices[i0, 0]
+        b1 = vertices[i2, 1] - vertices[i0, 1]
+        b2 = vertices[i2, 2] - vertices[i0, 2]
+        fn[i, 0] = a1 * b2 - a2 * b1
+        fn[i, 1] = a2 * b0 - a0 * b2
+        fn[i, 2] = a0 * b1 - a1 * b0
+    vn = np.zeros((nv, 3))
+    part = np.empty((nv, 3))
+    for k in range(3):  # the reference adds one bincount a vertex slot of the faces
+        part[:] = 0.0
+        for i in range(nf):
+            j = faces[i, k]
+            for c in range(3):
+                part[j, c] += fn[i, c]
+        for j in range(nv):
+            for c in range(3):
+                vn[j, c] += part[j, c]
+    return _unit_rows(fn), _unit_rows(vn)
+
+
+@_jit
+def _unit_rows(x):
+    """(N,3) float64 rows divided by max(their norm, 1e-12), as float32."""
+    out = np.empty((len(x), 3), dtype=np.float32)
+    for i in range(len(x)):
+        ln = max(np.sqrt((x[i, 0] * x[i, 0] + x[i, 1] * x[i, 1]) + x[i, 2] * x[i, 2]), 1e-12)
+        for c in range(3):
+            out[i, c] = x[i, c] / ln
+    return out
+
+
+@_jit
+def surface_hash(fn, off, mat, inst, colour):
+    """`kitti.synth.camera._surface_hash` of unit face normals fn (F,3) float32 and plane offsets off
+    (F,) float64: (F,) int64, equal for the triangles of one flat surface (rounded plane, material,
+    instance and colour)."""
+    h = np.empty(len(fn), dtype=np.int64)
+    for i in range(len(fn)):
+        x = np.int64(0)
+        for c in range(3):
+            x = x * 1000003 + np.int64(np.rint(fn[i, c] * F(2000.0)))
+        x = x * 1000003 + np.int64(np.rint(off[i] * 200.0))
+        x = x * 1000003 + np.int64(mat[i])
+        x = x * 1000003 + np.int64(inst[i])
+        for c in range(3):
+            x = x * 1000003 + np.int64(np.rint(colour[i, c] * F(255.0)))
+        h[i] = x
+    return h
+
+
+@_jit
+def fill_primary(W, H, ct, cprim, cuv, surface, smooth_f, fn, off, dirs_W, o64, t, tri, uv):
     """`_cast_primary` after the coarse cast: fill t (H*W,) float32, tri (H*W,) int64 and uv (H*W,2)
     from the coarse hits (ct, cprim (-1 = miss), cuv over the 2x-subsampled grid), intersect the
-    pixels whose four coarse neighbours see one flat surface group with its plane, and return the
-    flat indices of the pixels left to cast (ascending)."""
+    pixels whose four coarse neighbours see one flat surface (triangles of equal `surface_hash`,
+    `surface`) with its plane, and return the flat indices of the pixels left to cast (ascending)."""
     Hc, Wc = (H + 1) // 2, (W + 1) // 2
-    key = np.empty(Hc * Wc, dtype=np.int64)
+    # a coarse pixel's kind: 0 a flat surface (key: its hash), 1 sky, 2 a smooth part (never equal to
+    # a neighbour: its pixels are cast exactly)
+    kind = np.empty(Hc * Wc, dtype=np.int8)
+    key = np.zeros(Hc * Wc, dtype=np.int64)
     for c in range(Hc * Wc):
         p = cprim[c]
         if p < 0:
-            key[c] = -1
+            kind[c] = 1
         elif smooth_f[p]:
-            key[c] = -2 - c  # never equal to a neighbour: cast exactly
+            kind[c] = 2
         else:
-            key[c] = group[p]
+            kind[c] = 0
+            key[c] = surface[p]
     rest = np.empty(W * H, dtype=np.int64)
     nrest = 0
     for v in range(H):
@@ -516,10 +582,14 @@ def fill_primary(W, H, ct, cprim, cuv, group, smooth_f, fn, off, dirs_W, o64, t,
                 uv[i, 0] = cuv[c, 0]
                 uv[i, 1] = cuv[c, 1]
                 continue
-            k0 = key[r0 * Wc + c0]
-            if k0 >= -1 and k0 == key[r0 * Wc + c1] and k0 == key[r1 * Wc + c0] and k0 == key[r1 * Wc + c1]:
-                if k0 >= 0:
-                    f = cprim[r0 * Wc + c0]
+            a, b, d, e = r0 * Wc + c0, r0 * Wc + c1, r1 * Wc + c0, r1 * Wc + c1
+            k0 = kind[a]
+            same = k0 != 2 and k0 == kind[b] and k0 == kind[d] and k0 == kind[e]
+            if same and k0 == 0:
+                same = key[a] == key[b] and key[a] == key[d] and key[a] == key[e]
+            if same:
+                if k0 == 0:
+                    f = cprim[a]
                     n0, n1, n2 = fn[f, 0], fn[f, 1], fn[f, 2]
                     denom = n0 * dirs_W[i, 0] + n1 * dirs_W[i, 1] + n2 * dirs_W[i, 2]
                     if not abs(denom) > F(1e-9):

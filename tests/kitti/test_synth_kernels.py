@@ -175,3 +175,23 @@ def test_shadow_rays_pick_the_grid_pixels_that_face_the_sun(W: int, H: int, ss: 
     np.testing.assert_array_equal(pix, want)
     q = p[want] + np.float32(0.03) * nrm[want]
     np.testing.assert_allclose(org, q @ R.T + T, rtol=0, atol=1e-6)
+
+
+def test_normals_and_surface_hash_equal_numpy() -> None:
+    from kitti.synth.build import build_scene
+    from kitti.synth.camera import _normals, _plane_offsets, _surface_groups, _surface_hash
+
+    for s in range(3):
+        mesh, _ = build_scene(sample_layout(np.random.default_rng([4, s])))
+        fn, vn = K.normals(mesh.vertices, mesh.faces)
+        ref_fn, ref_vn = _normals(mesh)
+        np.testing.assert_array_equal(fn, ref_fn)
+        np.testing.assert_array_equal(vn, ref_vn)
+        off, ref_h = _surface_hash(mesh, fn)
+        np.testing.assert_array_equal(off, _plane_offsets(mesh, fn))
+        h = K.surface_hash(fn, off, mesh.mat, mesh.instance, mesh.colour)
+        np.testing.assert_array_equal(h, ref_h)
+        # the same partition of the triangles into flat surfaces as the reference's group numbers
+        _, group = _surface_groups(mesh, fn)
+        pairs = np.unique(np.stack([h, group], 1), axis=0)
+        assert len(pairs) == len(np.unique(h)) == group.max() + 1 > 10
