@@ -878,7 +878,40 @@ def lidar_surface(
     return r, tri, di, cos_inc, pw, refl
 
 
+@_jit
+def lidar_points(di, r2, inten, keep, tri, inst_f):
+    """The kept returns of a scan as points (N,4) float32 (x, y, z = unit direction di (K,3) x range r2
+    (K,), intensity) in the velodyne frame and the instance (N,) int32 of the triangle each one hit."""
+    n = 0
+    for j in range(len(keep)):
+        n += keep[j]
+    pts = np.empty((n, 4), dtype=np.float32)
+    inst = np.empty(n, dtype=np.int32)
+    k = 0
+    for j in range(len(keep)):
+        if keep[j]:
+            for c in range(3):
+                pts[k, c] = di[j, c] * r2[j]
+            pts[k, 3] = inten[j]
+            inst[k] = inst_f[tri[j]]
+            k += 1
+    return pts, inst
+
+
 # ---- labels -----------------------------------------------------------------------------------
+
+
+@_jit
+def rect_points(points, R, T):
+    """(N,3) float64 rect-frame positions of velodyne points (N,>=3) float32: R p + T (R (3,3), T (3,)
+    float64) with `kitti.synth.camera.transform`'s float64 sums, which numpy's einsum adds as
+    (x R_i0 + z R_i2) + y R_i1."""
+    out = np.empty((len(points), 3))
+    for n in range(len(points)):
+        x, y, z = np.float64(points[n, 0]), np.float64(points[n, 1]), np.float64(points[n, 2])
+        for i in range(3):
+            out[n, i] = ((x * R[i, 0] + z * R[i, 2]) + y * R[i, 1]) + T[i]
+    return out
 
 
 @_jit

@@ -143,14 +143,16 @@ def derive_labels(
     calib = fr.calib
     H, W = instance.shape
     counts = np.bincount(instance.ravel(), minlength=len(objects) + 2)
-    pts_rect = transform(calib.T_rect_from_velo, points[:, :3].astype(np.float64))
     compiled = kernels_backend() == "numba"
     if compiled:
         from kitti.synth import kernels as K
 
+        T = calib.T_rect_from_velo
+        pts_rect = K.rect_points(points, np.ascontiguousarray(T[:3, :3]), T[:3, 3].copy())
         vis_boxes = K.instance_boxes(instance, len(counts))
         count_in_box = _compiled_counter(pts_rect)
     else:
+        pts_rect = transform(calib.T_rect_from_velo, points[:, :3].astype(np.float64))
         count_in_box = _PointIndex(pts_rect).count_in_box
     rows: list[tuple] = []
     dontcare: list[np.ndarray] = []

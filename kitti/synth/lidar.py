@@ -156,7 +156,11 @@ def scan(
     tilt[pt] = cfg.paint_tilt * cell_noise(p_W[pt, 0], p_W[pt, 1], p_W[pt, 2], 0.25, tex_seed + 31)
     noise = rng.normal(0.0, 0.02, len(r)).astype(np.float32)
     inten = intensity_reading(mat, refl, cos_inc, r, noise, cfg, tilt=tilt)
-    pts = np.empty((int(keep.sum()), 4), dtype=np.float32)
+    if kernels_backend() == "numba":
+        from kitti.synth import kernels as K
+
+        return K.lidar_points(di, r2, inten, keep, tri, mesh.instance)
+    pts = np.empty((int(keep.sum()), 4), dtype=np.float32)  # the numpy reference of `lidar_points`
     pts[:, :3] = di[keep] * r2[keep, None]
     pts[:, 3] = inten[keep]
     inst = mesh.instance[tri[keep]].astype(np.int32)

@@ -195,3 +195,21 @@ def test_normals_and_surface_hash_equal_numpy() -> None:
         _, group = _surface_groups(mesh, fn)
         pairs = np.unique(np.stack([h, group], 1), axis=0)
         assert len(pairs) == len(np.unique(h)) == group.max() + 1 > 10
+
+
+def test_rect_points_and_lidar_points_equal_numpy() -> None:
+    from kitti.synth.camera import frames, transform
+
+    rng = np.random.default_rng(6)
+    pts = np.concatenate([rng.normal(0, 30, (50000, 3)), rng.random((50000, 1))], 1).astype(np.float32)
+    T = frames().calib.T_rect_from_velo
+    got = K.rect_points(pts, np.ascontiguousarray(T[:3, :3]), T[:3, 3].copy())
+    np.testing.assert_array_equal(got, transform(T, pts[:, :3].astype(np.float64)))  # bit for bit
+    di = rng.normal(size=(3000, 3)).astype(np.float32)
+    r2, inten = rng.uniform(1, 80, 3000).astype(np.float32), rng.random(3000).astype(np.float32)
+    keep, tri = rng.random(3000) < 0.8, rng.integers(0, 50, 3000)
+    inst_f = rng.integers(0, 7, 50).astype(np.int32)
+    p, inst = K.lidar_points(di, r2, inten, keep, tri, inst_f)
+    np.testing.assert_array_equal(p[:, :3], di[keep] * r2[keep, None])
+    np.testing.assert_array_equal(p[:, 3], inten[keep])
+    np.testing.assert_array_equal(inst, inst_f[tri[keep]])
