@@ -146,9 +146,9 @@ def what_to_look_at(report: Path) -> list[str]:
     lines = [
         f"frustal demo: done. Open {(report / 'report.html').resolve()}",
         "Look at Fig. 3 (fig3_learning_curves.png, left panel): test accuracy against labelled samples.",
-        "Every strategy starts from the same labels. The uncertainty strategies start below the Baseline",
-        "(random sampling: a weak network's doubts pick confusable samples), cross it after two or three",
-        "query steps and end at or above it: the same accuracy with fewer labels.",
+        "Every strategy starts from the same labels. The uncertainty strategies' curves lie at or above the",
+        "Baseline's (random sampling) from the first query steps on: the same accuracy with fewer labels.",
+        "The gap is about a point at this scale; a run of two repeats can lose a step to noise.",
     ]
     try:
         curves = [r for r in _read_csv(report / "fig3_learning_curves.csv") if r["metric"] == "accuracy"]
