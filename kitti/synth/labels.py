@@ -83,7 +83,8 @@ def _silhouette_pixels(
     if (hi <= lo).any():
         return 0
     mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), dtype=np.uint8)
-    cv2.fillPoly(mask, list(tri - (lo * 16).astype(np.int32)), 1, lineType=cv2.LINE_8, shift=4)
+    # the (F,3,2) array itself, not a list of F triangles: the same polygons, parsed faster
+    cv2.fillPoly(mask, tri - (lo * 16).astype(np.int32), 1, lineType=cv2.LINE_8, shift=4)
     return int(cv2.countNonZero(mask))
 
 
