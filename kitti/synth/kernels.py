@@ -209,31 +209,32 @@ def _dashed(s, dash, gap):
 
 @_jit_inline
 def _road_paint(s, t, rf, same, opp, cross):
-    """Whether road-frame point (s, t) (float64, metres) of the asphalt is a painted marking."""
-    not_cross = not cross
-    dash, gap = rf[_R_DASH], rf[_R_GAP]
-    hw = 0.07
-    for lanes in (same, opp):
-        for j in range(len(lanes) - 1):
-            if abs(t - (lanes[j] + lanes[j + 1]) / 2) < hw and _dashed(s, dash, gap) and not_cross:
-                return True
-    cl = rf[_R_CENTRE]
-    if np.isfinite(cl):
-        if abs(t - cl) < hw and (rf[_R_SOLID] > 0 or _dashed(s, dash, gap)) and not_cross:
-            return True
-    if rf[_R_EDGE] > 0:
-        inner_r = rf[_R_TRIGHT] + (0.3 + (2.2 if rf[_R_PARKR] > 0 else 0.0))
-        inner_l = rf[_R_TLEFT] - (0.3 + (2.2 if rf[_R_PARKL] > 0 else 0.0))
-        if (abs(t - inner_r) < 0.09 or abs(t - inner_l) < 0.09) and not_cross:
-            return True
-    if rf[_R_HASCROSS] > 0:
+    """Whether road-frame point (s, t) (float64, metres) of the asphalt is a painted marking: the
+    reference's tests, ordered so that the dash pattern (a float modulo) is evaluated only near a lane
+    or centre line (same result, a third less time on the asphalt)."""
+    hit = False
+    if not cross:  # the side street has its crossing's markings only
+        hw = 0.07
+        near = False  # a lane line
+        for j in range(len(same) - 1):
+            near |= abs(t - (same[j] + same[j + 1]) / 2) < hw
+        for j in range(len(opp) - 1):
+            near |= abs(t - (opp[j] + opp[j + 1]) / 2) < hw
+        centre = abs(t - rf[_R_CENTRE]) < hw  # False where there is none (NaN)
+        if rf[_R_EDGE] > 0:
+            inner_r = rf[_R_TRIGHT] + (0.3 + (2.2 if rf[_R_PARKR] > 0 else 0.0))
+            inner_l = rf[_R_TLEFT] - (0.3 + (2.2 if rf[_R_PARKL] > 0 else 0.0))
+            hit = abs(t - inner_r) < 0.09 or abs(t - inner_l) < 0.09
+        if not hit and (near or centre):
+            dashed = _dashed(s, rf[_R_DASH], rf[_R_GAP])
+            hit = (near and dashed) or (centre and (rf[_R_SOLID] > 0 or dashed))
+    if not hit and rf[_R_HASCROSS] > 0:
         cs, cw = rf[_R_CS], rf[_R_CW]
         zebra = (s > cs - cw / 2 - 4.5) and (s < cs - cw / 2 - 1.0) and (_frac(t) < 0.5)
         zebra = zebra and (t > rf[_R_TRIGHT] + 0.3) and (t < rf[_R_TLEFT] - 0.3)
         stop = (abs(s - (cs - cw / 2 - 5.2)) < 0.25) and (t > rf[_R_TRIGHT] + 0.3) and (t < 1.6)
-        if zebra or stop:
-            return True
-    return False
+        hit = zebra or stop
+    return hit
 
 
 @_jit

@@ -61,6 +61,35 @@ def test_albedo_kernel_equals_numpy_surface() -> None:
     assert worst <= 1e-6, worst
 
 
+def test_road_markings_kernel_equals_numpy_ground() -> None:
+    """Ground points packed around every marking (lane, centre and edge lines, crossings, rails): the
+    kernel's asphalt paint test against `ground_surface`'s."""
+    rng = np.random.default_rng(8)
+    painted = 0
+    for s in range(40):
+        road = sample_layout(np.random.default_rng([9, s])).road
+        lines = [*road.lanes_same, *road.lanes_opp, road.t_right, road.t_left, *road.tracks]
+        if np.isfinite(road.centre_line):
+            lines.append(road.centre_line)
+        t = rng.choice(np.array(lines, dtype=np.float64), 4000) + rng.uniform(-2.5, 2.5, 4000)
+        sr = rng.uniform(-30, 80, 4000)
+        if road.cross is not None:
+            sr[:1000] = road.cross[0] - road.cross[1] / 2 - rng.uniform(-1, 7, 1000)
+        c, si = np.cos(road.phi), np.sin(road.phi)
+        p = np.stack([c * sr - si * t, si * sr + c * t, np.zeros(4000)], 1).astype(np.float32)
+        n = np.tile(np.array([0, 0, 1], np.float32), (4000, 1))
+        mat = np.full(4000, Mat.GROUND, np.uint8)
+        colour, aux = np.full((4000, 3), 0.1, np.float32), np.zeros(4000, np.float32)
+        seed = 100 + s
+        ref, _ = surface(mat, colour, aux, p, n, road, seed)
+        got, _ = K.albedo_points(
+            mat, colour, aux, p, n, *K.road_params(road, seed), seed, _noise_textures(), GLOSS
+        )
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6)  # paint is 0.45-0.75, asphalt under 0.2
+        painted += int((ref[:, 0] > 0.4).sum())
+    assert painted > 4000
+
+
 def test_sky_kernel_equals_numpy_sky() -> None:
     rng = np.random.default_rng(3)
     d = rng.normal(size=(4000, 3))
