@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from detector.model import FrustumNet, decode_heading, heading_loss
+from kitti.labels import angle_error
 
 
 def heading_targets(store: Any, data: str | Path | None = None) -> np.ndarray:
@@ -78,12 +79,6 @@ def trunk_features(model: FrustumNet, maps: Any, batch_size: int = 512) -> torch
     if not parts:
         return torch.zeros((0, model.cfg.fc))
     return torch.cat(parts)
-
-
-def angle_error(pred: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """(N,) absolute angle differences in radians, in [0, pi]."""
-    d = np.remainder(np.asarray(pred) - np.asarray(alpha) + np.pi, 2 * np.pi) - np.pi
-    return np.abs(d)
 
 
 @dataclasses.dataclass(frozen=True)

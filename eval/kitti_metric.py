@@ -24,6 +24,14 @@ The rules are those of KITTI's object devkit (``evaluate_object``), restated her
   R40 0).
 - AOS (with the 2D matching) weighs each true positive by (1 + cos(alpha_gt - alpha_det)) / 2; it is
   computed only when no detection of the evaluated classes has the devkit's "no orientation" alpha -10.
+- The heading error (beyond the devkit; only where AOS is computed): per class, |wrap(alpha_det -
+  alpha_gt)| in degrees (0..180) over the detections matched to the objects counted at Hard (cumulative:
+  Easy and Moderate objects too), matched as the first pass collects the score thresholds (each object,
+  in label order, takes its highest-scored unassigned detection of the class) with 2D IoU above 0.5 for
+  every class (`HEADING_IOU`). Not counted: a detection on no object, on a DontCare region, on a
+  neighbour-class object (Van, Person_sitting) or on an object outside Hard (too occluded, truncated or
+  short), and a detection shorter than Hard's 25 px. Reported as the median, the shares within 30 degrees
+  and flipped (above 150), and the number of pairs.
 
 Boxes: 2D xyxy image_2 pixels (area (x2-x1)*(y2-y1)); 3D KITTI boxes in the rectified camera frame
 (`kitti.box_iou`). AP and AOS are in percent.
@@ -42,7 +50,7 @@ from numba import njit
 
 from kitti.box_iou import pair_iou
 from kitti.errors import KittiFormatError
-from kitti.labels import Labels, read_labels
+from kitti.labels import Labels, angle_error, read_labels
 from proposals.matching import box_areas
 
 CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist")
@@ -57,6 +65,10 @@ METRICS: tuple[str, ...] = ("R40", "R11")
 N_SAMPLE_PTS = 41
 NO_ORIENTATION = -10.0
 """The devkit's alpha for "no orientation": a set with it anywhere gets no AOS."""
+HEADING_IOU = 0.5
+"""2D IoU a detection needs (strictly above) for its heading to be compared, every class alike."""
+HEADING_LEVEL = DIFFICULTIES.index("hard")
+WITHIN_DEG, FLIPPED_DEG = 30.0, 150.0
 
 
 @dataclass(frozen=True)
@@ -139,12 +151,13 @@ def _frame_statistics(
     compute_aos: bool,
     gt_alpha: np.ndarray,
     det_alpha: np.ndarray,
-    tp_scores: np.ndarray,
+    tp_det: np.ndarray,
+    tp_gt: np.ndarray,
 ) -> tuple[int, int, int, float, int]:
     """One frame, one class and difficulty. ov: (nd*ng,) det-major overlaps; gt_ign / det_ign: 0 counts,
     1 ignored; dc_ov: (ndc*nd,) share of each detection inside each DontCare region.
-    Returns tp, fp, fn, orientation similarity, and the number of true-positive scores written to
-    tp_scores (only when not compute_fp)."""
+    Returns tp, fp, fn, orientation similarity, and the number of true positives written to tp_det /
+    tp_gt (their frame-local detection and object indices; only when not compute_fp)."""
     no_det = -np.inf
     assigned = np.zeros(nd, np.bool_)
     below = np.zeros(nd, np.bool_)
@@ -190,7 +203,8 @@ def _frame_statistics(
             if compute_aos:
                 sim += (1.0 + math.cos(gt_alpha[i] - det_alpha[det_idx])) / 2.0
             if not compute_fp:
-                tp_scores[n_scores] = score[det_idx]
+                tp_det[n_scores] = det_idx
+                tp_gt[n_scores] = i
                 n_scores += 1
             assigned[det_idx] = True
     if compute_fp:
@@ -214,10 +228,12 @@ def _sweep(
     ov, ov_off, gt_off, det_off, gt_ign, det_ign, score, dc_ov, dc_off, ndc, min_ov, fp, aos, ga, da, th
 ):
     """`_frame_statistics` over all frames (offsets gt_off, det_off, ov_off, dc_off (F+1,)) at each score
-    threshold th (T,): ((T, 4) tp, fp, fn, similarity summed over frames, the true positives' scores
-    when not fp (the first pass, th = [0]))."""
+    threshold th (T,): ((T, 4) tp, fp, fn, similarity summed over frames, and when not fp (the first
+    pass, th = [0]) the true positives' (detection, object) index pairs (K,) (K,) into the flat arrays,
+    each object with its highest-scored overlapping detection)."""
     out = np.zeros((len(th), 4))
-    tp_scores = np.empty(0 if fp else len(gt_ign))
+    tp_det = np.empty(0 if fp else len(gt_ign), np.int64)
+    tp_gt = np.empty_like(tp_det)
     n = 0
     for f in range(len(gt_off) - 1):
         g0, g1 = gt_off[f], gt_off[f + 1]
@@ -238,14 +254,17 @@ def _sweep(
                 aos,
                 ga[g0:g1],
                 da[d0:d1],
-                tp_scores[n:],
+                tp_det[n:],
+                tp_gt[n:],
             )
             out[t, 0] += res[0]
             out[t, 1] += res[1]
             out[t, 2] += res[2]
             out[t, 3] += res[3]
+            tp_det[n : n + res[4]] += d0
+            tp_gt[n : n + res[4]] += g0
             n += res[4]
-    return out, tp_scores[:n]
+    return out, tp_det[:n], tp_gt[:n]
 
 
 def score_thresholds(tp_scores: np.ndarray, n_gt: int) -> np.ndarray:
@@ -423,12 +442,40 @@ def _ignore_flags(c: _ClassData, level: int) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class ClassResult:
-    """AP per box kind and difficulty (percent; None where the class has no counted object), AOS (None
-    without orientation), and the counted objects per difficulty."""
+    """AP per box kind and difficulty (percent; None where the class has no counted object), AOS and the
+    heading error (`heading_summary`; both None without orientation), and the counted objects per
+    difficulty."""
 
     ap: dict[str, dict[str, float | None]]
     aos: dict[str, float | None] | None
     n_gt: dict[str, int]
+    heading: dict[str, float | int | None] | None = None
+
+
+def heading_summary(err_deg: np.ndarray) -> dict[str, float | int | None]:
+    """{"median_deg", "within_30", "flipped", "n"} of (K,) absolute heading errors in degrees (0..180):
+    the median (degrees), the shares (0..1) at most 30 and above 150 degrees, and K; None but n where K
+    is 0."""
+    err = np.asarray(err_deg, dtype=np.float64)
+    if len(err) == 0:
+        return {"median_deg": None, "within_30": None, "flipped": None, "n": 0}
+    return {
+        "median_deg": float(np.median(err)),
+        "within_30": float(np.mean(err <= WITHIN_DEG)),
+        "flipped": float(np.mean(err > FLIPPED_DEG)),
+        "n": len(err),
+    }
+
+
+def heading_errors(c: _ClassData) -> np.ndarray:
+    """(K,) |wrap(alpha_det - alpha_gt)| in degrees of the class's matched pairs (the module docstring's
+    heading rule), in frame order."""
+    gt_ign, det_ign = _ignore_flags(c, HEADING_LEVEL)
+    frames = (c.ov["2d"], c.ov_off, c.gt_off, c.det_off, gt_ign, det_ign, c.det.score, c.dc_ov, c.dc_off)
+    alphas = (c.gt.alpha, c.det.alpha)
+    no_dc = np.zeros_like(c.n_dc)  # the first pass never looks at DontCare: unmatched detections stay out
+    _, tp_det, tp_gt = _sweep(*frames, no_dc, HEADING_IOU, False, False, *alphas, np.zeros(1))
+    return np.degrees(angle_error(c.det.alpha[tp_det], c.gt.alpha[tp_gt]))
 
 
 def _evaluate_class(name: str, c: _ClassData, cfg: MetricConfig, compute_aos: bool) -> ClassResult:
@@ -461,14 +508,16 @@ def _evaluate_class(name: str, c: _ClassData, cfg: MetricConfig, compute_aos: bo
             )
             n_dc = c.n_dc if kind == "2d" else no_dc
             alphas = (c.gt.alpha, c.det.alpha)
-            th = score_thresholds(_sweep(*frames, n_dc, min_ov, False, False, *alphas, np.zeros(1))[1], n)
+            tp_det = _sweep(*frames, n_dc, min_ov, False, False, *alphas, np.zeros(1))[1]
+            th = score_thresholds(c.det.score[tp_det], n)
             with_aos = compute_aos and kind == "2d"
             counts = _sweep(*frames, n_dc, min_ov, True, with_aos, *alphas, th)[0]
             ap_value, aos_value = average_precision(counts, cfg.metric)
             ap[kind][diff] = ap_value
             if kind == "2d":
                 aos[diff] = aos_value if with_aos else None
-    return ClassResult(ap=ap, aos=aos if compute_aos else None, n_gt=n_gt)
+    heading = heading_summary(heading_errors(c)) if compute_aos else None
+    return ClassResult(ap=ap, aos=aos if compute_aos else None, n_gt=n_gt, heading=heading)
 
 
 def has_orientation(dets: Sequence[Labels], classes: Sequence[str] = CLASSES) -> bool:
@@ -486,8 +535,9 @@ def evaluate(
     """KITTI's metric over frames (gts[i], dets[i] of the same frame; dets need scores).
 
     Returns ``{"metric": "AP_R40"|"AP_R11", "classes": {name: {"2d"|"bev"|"3d": {"easy", "moderate",
-    "hard"}, "aos": {...} | None, "n_gt": {...}, "iou": t}}, "n_frames"}`` (AP in percent, None where no
-    object counts)."""
+    "hard"}, "aos": {...} | None, "heading": {"median_deg", "within_30", "flipped", "n"} | None, "n_gt":
+    {...}, "iou": t}}, "n_frames"}`` (AP in percent, None where no object counts; aos and heading None
+    without orientation, see `heading_summary` for the heading's units)."""
     cfg = cfg or MetricConfig()
     if len(gts) != len(dets):
         raise ValueError(f"evaluate: {len(gts)} label sets but {len(dets)} result sets")
@@ -497,7 +547,8 @@ def evaluate(
     classes: dict[str, Any] = {}
     for name in cfg.classes:
         r = _evaluate_class(name, _class_data(name, g, d, dc, dc_frame, len(gts)), cfg, compute_aos)
-        classes[name] = {**r.ap, "aos": r.aos, "n_gt": r.n_gt, "iou": cfg.threshold(name)}
+        head = {"aos": r.aos, "heading": r.heading, "n_gt": r.n_gt, "iou": cfg.threshold(name)}
+        classes[name] = {**r.ap, **head}
     return {"metric": f"AP_{cfg.metric}", "classes": classes, "n_frames": len(gts)}
 
 
@@ -524,4 +575,22 @@ def format_table(doc: Mapping[str, Any]) -> str:
             lines.append(f"{name:<11}{kind:<5}{iou:>5}{vals[0]:>9}{vals[1]:>10}{vals[2]:>8}")
         n = res["n_gt"]
         lines.append(f"{'':<11}{'n':<5}{'':>5}{n['easy']:>9}{n['moderate']:>10}{n['hard']:>8}")
-    return "\n".join(lines)
+    return "\n".join([*lines, "", *format_heading(doc)])
+
+
+def format_heading(doc: Mapping[str, Any]) -> list[str]:
+    """The heading-error rows of an `evaluate` document (one a class), or one line saying why none."""
+    rows = {name: res.get("heading") for name, res in doc["classes"].items()}
+    if all(h is None for h in rows.values()):
+        return [f"heading error: not measured (some detection has alpha {NO_ORIENTATION:g}, no orientation)"]
+    lines = [
+        f"heading error |alpha_det - alpha_gt|, detections on Hard-level objects (2D IoU > {HEADING_IOU:g})",
+        f"{'class':<11}{'pairs':>7}{'median deg':>12}{'<= 30 deg':>11}{'> 150 deg':>11}",
+    ]
+    for name, h in rows.items():
+        if h is None or h["n"] == 0:
+            lines.append(f"{name:<11}{0 if h is None else h['n']:>7}{'-':>12}{'-':>11}{'-':>11}")
+            continue
+        share = [f"{100 * h[k]:.1f}%" for k in ("within_30", "flipped")]
+        lines.append(f"{name:<11}{h['n']:>7}{h['median_deg']:>12.2f}{share[0]:>11}{share[1]:>11}")
+    return lines

@@ -30,7 +30,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "label": ("active.labelling.cli", "label", "serve the labelling page: a person answers a run's queries"),
     "report": ("eval.cli", "report", "tables and figures of an active-learning run"),
     "savings": ("eval.cli", "savings", "Table I's savings with bootstrap intervals, per data set and pooled"),
-    "evaluate": ("eval.cli", "evaluate", "KITTI's 2D / BEV / 3D AP and AOS of a folder of result files"),
+    "evaluate": (
+        "eval.cli",
+        "evaluate",
+        "KITTI's 2D / BEV / 3D AP and AOS of a folder of result files, and the heading's error",
+    ),
 }
 
 

@@ -128,6 +128,13 @@ def difficulty(box2d: np.ndarray, occlusion: np.ndarray, truncation: np.ndarray)
     return out
 
 
+def angle_error(pred: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(N,) absolute differences of two angles (radians, any range), wrapped into [0, pi]: 3.1 vs -3.1 is
+    0.083, not 6.2."""
+    d = np.remainder(np.asarray(pred) - np.asarray(ref) + np.pi, 2 * np.pi) - np.pi
+    return np.abs(d)
+
+
 def box3d_corners(hwl: np.ndarray, location: np.ndarray, rotation_y: np.ndarray) -> np.ndarray:
     """(N,8,3) corners of KITTI boxes in the rectified camera frame.
 

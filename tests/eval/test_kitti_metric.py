@@ -305,6 +305,83 @@ def test_aos_weighs_true_positives_by_orientation() -> None:
     assert evaluate(gts, none)["classes"]["Car"]["aos"] is None
 
 
+# --- the heading error --------------------------------------------------------------------------------
+
+
+def _heading(doc, cls="Car"):
+    return doc["classes"][cls]["heading"]
+
+
+def _one_frame(det_alpha, gt_alpha=0.5) -> tuple[list[Labels], list[Labels]]:
+    """One frame of len(det_alpha) cars, each detected exactly (scores 0.9, 0.8, ..) at det_alpha."""
+    n = len(det_alpha)
+    gt = _with(_objects(n), alpha=np.full(n, gt_alpha, dtype=np.float64))
+    det = _with(_objects(n, score=0.9 - 0.1 * np.arange(n)), alpha=np.asarray(det_alpha, dtype=np.float64))
+    return [gt], [det]
+
+
+def test_perfect_alphas_give_a_zero_heading_error() -> None:
+    gts, dets = _perfect_set()
+    doc = evaluate(gts, dets)
+    assert _heading(doc) == {"median_deg": 0.0, "within_30": 1.0, "flipped": 0.0, "n": 80}
+    assert _heading(doc, "Pedestrian") == {"median_deg": None, "within_30": None, "flipped": None, "n": 0}
+
+
+def test_a_detection_turned_by_pi_is_180_degrees_and_flipped() -> None:
+    errs = np.array([0.0, 10.0, 20.0, 40.0, 180.0])  # degrees; median 20, 3 of 5 within 30, 1 flipped
+    doc = evaluate(*_one_frame(0.5 + np.radians(errs)))
+    assert _heading(doc)["median_deg"] == pytest.approx(20.0)
+    assert _heading(doc)["within_30"] == pytest.approx(0.6) and _heading(doc)["flipped"] == pytest.approx(0.2)
+    assert _heading(doc)["n"] == 5
+    doc = evaluate(*_one_frame([0.5 + math.pi]))
+    assert _heading(doc) == {"median_deg": pytest.approx(180.0), "within_30": 0.0, "flipped": 1.0, "n": 1}
+
+
+def test_the_heading_error_wraps_around_pi() -> None:
+    doc = evaluate(*_one_frame([-3.1], gt_alpha=3.1))
+    assert _heading(doc)["median_deg"] == pytest.approx(math.degrees(2 * math.pi - 6.2))  # 4.74, not 355
+    assert _heading(doc)["within_30"] == 1.0
+
+
+def test_unmatched_dontcare_and_neighbour_detections_add_no_heading_pair() -> None:
+    gts, dets = _perfect_set()
+    away = np.array([0.5 + math.pi])  # a flipped alpha: any of these counted would show as flipped
+    dets[0] = _extra_detection(dets[0], alpha=away)  # on no object
+    gts[1] = _with(gts[1], dontcare=np.array([[990.0, 10.0, 1110.0, 80.0]]))
+    dets[1] = _extra_detection(dets[1], alpha=away)  # inside a DontCare region
+    van = _with(_objects(1, "Van", score=np.zeros(1)), box2d=np.array([[1000.0, 20.0, 1100.0, 70.0]]))
+    gts[2] = _concat(_with(gts[2], score=np.zeros(PER_FRAME)), van)
+    dets[2] = _extra_detection(dets[2], alpha=away)  # exactly on the Van
+    cut = _with(_objects(1, score=np.zeros(1)), box2d=van.box2d, truncation=np.array([0.8]))
+    gts[3] = _concat(_with(gts[3], score=np.zeros(PER_FRAME)), cut)
+    dets[3] = _extra_detection(dets[3], alpha=away)  # on a car truncated beyond Hard
+    doc = evaluate(gts, dets)
+    assert _heading(doc) == {"median_deg": 0.0, "within_30": 1.0, "flipped": 0.0, "n": 80}
+    assert doc["classes"]["Car"]["2d"]["moderate"] < 100.0  # the detection on no object is a false positive
+
+
+def test_heading_pairs_need_2d_iou_above_half_and_take_the_highest_score() -> None:
+    gts, dets = _one_frame([0.5 + math.pi, 0.5 + math.pi])
+    # 2D IoU (100 - s) / (100 + s): 25 px gives 0.6 (a pair for Car too, below Car's 0.7), 43 px 0.4 (none)
+    dets[0] = _with(dets[0], box2d=dets[0].box2d + np.array([[25.0, 0, 25.0, 0], [43.0, 0, 43.0, 0]]))
+    assert _heading(evaluate(gts, dets))["n"] == 1
+    gts, dets = _one_frame([0.5 + math.pi / 2])  # scored 0.9, 90 degrees off
+    dup = _with(dets[0], alpha=np.array([0.5]), score=np.array([0.5]))  # the same box, exact, scored lower
+    doc = evaluate(gts, [_concat(dup, dets[0])])  # the lower-scored one first in the file
+    assert _heading(doc) == {"median_deg": pytest.approx(90.0), "within_30": 0.0, "flipped": 0.0, "n": 1}
+
+
+def test_no_orientation_gives_no_heading_entry() -> None:
+    from eval.kitti_metric import format_table
+
+    gts, dets = _perfect_set()
+    none = [_with(d, alpha=np.full(len(d), -10.0)) for d in dets]
+    doc = evaluate(gts, none)
+    assert all(res["heading"] is None for res in doc["classes"].values())
+    assert "heading error: not measured" in format_table(doc)
+    assert "median deg" in format_table(evaluate(gts, dets))
+
+
 def test_parse_iou_and_config_errors() -> None:
     assert parse_iou("Car=0.5, Cyclist=0.25") == {"Car": 0.5, "Cyclist": 0.25}
     with pytest.raises(ValueError, match="CLASS=VALUE"):
@@ -348,7 +425,9 @@ def test_cli_prints_the_table_and_writes_the_json(tmp_path, capsys) -> None:
     doc = json.loads(out.read_text())
     assert doc["metric"] == "AP_R40" and doc["split"] == "val" and doc["n_frames"] == N_FRAMES
     assert set(doc["classes"]) == {"Car", "Pedestrian", "Cyclist"}
-    assert set(doc["classes"]["Car"]) >= {"2d", "bev", "3d", "aos"}
+    assert set(doc["classes"]["Car"]) >= {"2d", "bev", "3d", "aos", "heading"}
+    assert doc["classes"]["Car"]["heading"] == {"median_deg": 0.0, "within_30": 1.0, "flipped": 0.0, "n": 80}
+    assert "heading error" in text and "median deg" in text
     # files hold 2 decimals: boxes stay exact, so the hand-known value holds through the files
     assert doc["classes"]["Car"]["3d"]["moderate"] == pytest.approx(_fp_ap("R40"), abs=1e-9)
     rc = frustal_main([*base, "--metric", "R11"])
