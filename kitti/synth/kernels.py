@@ -932,19 +932,49 @@ def count_in_box(pts, h, w, l, loc, c, s):
 
 
 @_jit
-def instance_boxes(instance, n):
-    """(n, 4) int64 pixel boxes [u_min, v_min, u_max, v_max] of instance ids 0..n-1 in an (H,W) map
-    (-1 where an id has no pixel)."""
+def instance_stats(instance, minlength):
+    """Pixel counts and boxes of the instance ids of an (H,W) int32 map of ids >= 0: (counts (n,)
+    int64 as np.bincount(instance.ravel(), minlength) counts them, boxes (n, 4) int64 [u_min, v_min,
+    u_max, v_max], -1 where an id has no pixel)."""
+    n = minlength
+    for v in range(instance.shape[0]):
+        for u in range(instance.shape[1]):
+            n = max(n, instance[v, u] + 1)
+    counts = np.zeros(n, dtype=np.int64)
     out = np.full((n, 4), -1, dtype=np.int64)
     for v in range(instance.shape[0]):
         for u in range(instance.shape[1]):
             k = instance[v, u]
-            if k < 0 or k >= n:
-                continue
+            counts[k] += 1
             if out[k, 0] < 0:
                 out[k, 0], out[k, 1], out[k, 2], out[k, 3] = u, v, u, v
             else:
                 out[k, 0] = min(out[k, 0], u)
                 out[k, 2] = max(out[k, 2], u)
                 out[k, 3] = v
-    return out
+    return counts, out
+
+
+@_jit
+def object_vertices(faces):
+    """np.unique(faces) (the vertices an object's faces (F,3) use, ascending) and the faces in indices
+    into it (np.searchsorted of them), without a sort: the ids marked on their [min, max] range."""
+    lo, hi = faces.min(), faces.max()
+    rank = np.full(hi - lo + 1, -1, dtype=np.int64)
+    for i in range(faces.shape[0]):
+        for j in range(faces.shape[1]):
+            rank[faces[i, j] - lo] = 0
+    n = 0
+    for k in range(len(rank)):
+        if rank[k] == 0:
+            rank[k] = n
+            n += 1
+    vid = np.empty(n, dtype=np.int64)
+    for k in range(len(rank)):
+        if rank[k] >= 0:
+            vid[rank[k]] = lo + k
+    local = np.empty(faces.shape, dtype=np.int64)
+    for i in range(faces.shape[0]):
+        for j in range(faces.shape[1]):
+            local[i, j] = rank[faces[i, j] - lo]
+    return vid, local

@@ -131,6 +131,12 @@ def _compiled_counter(pts_rect: np.ndarray):
     return count
 
 
+def _object_vertices(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertex ids (K,) an object's faces (F,3) use, ascending, and the faces as indices into them."""
+    vid = np.unique(faces)
+    return vid, np.searchsorted(vid, faces)
+
+
 def derive_labels(
     objects: list[PlacedObject],
     mesh: SceneMesh,
@@ -143,18 +149,20 @@ def derive_labels(
     LiDAR points (N,4) velodyne. Returns (Labels with DontCare regions, stats dict)."""
     calib = fr.calib
     H, W = instance.shape
-    counts = np.bincount(instance.ravel(), minlength=len(objects) + 2)
     compiled = kernels_backend() == "numba"
     if compiled:
         from kitti.synth import kernels as K
 
         T = calib.T_rect_from_velo
         pts_rect = K.rect_points(points, np.ascontiguousarray(T[:3, :3]), T[:3, 3].copy())
-        vis_boxes = K.instance_boxes(instance, len(counts))
+        counts, vis_boxes = K.instance_stats(instance, len(objects) + 2)
         count_in_box = _compiled_counter(pts_rect)
+        object_vertices = K.object_vertices
     else:
         pts_rect = transform(calib.T_rect_from_velo, points[:, :3].astype(np.float64))
+        counts = np.bincount(instance.ravel(), minlength=len(objects) + 2)
         count_in_box = _PointIndex(pts_rect).count_in_box
+        object_vertices = _object_vertices
     rows: list[tuple] = []
     dontcare: list[np.ndarray] = []
     stats = {"in_view": 0, "labelled": 0, "dontcare": 0, "hidden": 0}
@@ -162,9 +170,8 @@ def derive_labels(
         visible_px = int(counts[ob.instance]) if ob.instance < len(counts) else 0
         a, b = ob.faces
         faces = mesh.faces[a:b]
-        vid = np.unique(faces)
+        vid, local = object_vertices(faces)
         verts_rect = transform(fr.T_rect_from_W, mesh.vertices[vid])
-        local = np.searchsorted(vid, faces)
         full = projected_box(calib, verts_rect, local)
         if full is None:
             continue

@@ -182,8 +182,10 @@ def test_box_count_and_visible_boxes_equal_numpy() -> None:
         assert K.count_in_box(pts, *hwl, loc, np.cos(ry), np.sin(ry)) == ref
     inst = rng.integers(0, 6, (40, 70)).astype(np.int32)
     inst[inst == 4] = 0
-    boxes = K.instance_boxes(inst, 6)
-    for k in range(6):
+    counts, boxes = K.instance_stats(inst, 7)
+    np.testing.assert_array_equal(counts, np.bincount(inst.ravel(), minlength=7))
+    assert K.instance_stats(inst, 3)[0].tolist() == np.bincount(inst.ravel(), minlength=3).tolist()
+    for k in range(7):
         ys, xs = np.nonzero(inst == k)
         want = [xs.min(), ys.min(), xs.max(), ys.max()] if len(xs) else [-1, -1, -1, -1]
         assert boxes[k].tolist() == want
@@ -242,3 +244,16 @@ def test_rect_points_and_lidar_points_equal_numpy() -> None:
     np.testing.assert_array_equal(p[:, :3], di[keep] * r2[keep, None])
     np.testing.assert_array_equal(p[:, 3], inten[keep])
     np.testing.assert_array_equal(inst, inst_f[tri[keep]])
+
+
+def test_object_vertices_equal_unique_and_searchsorted() -> None:
+    from kitti.synth.labels import _object_vertices
+
+    rng = np.random.default_rng(7)
+    for lo in (0, 513):
+        faces = lo + rng.choice(np.arange(0, 400, 3), (250, 3))  # ids with gaps between them
+        vid, local = K.object_vertices(faces)
+        ref_vid, ref_local = _object_vertices(faces)
+        np.testing.assert_array_equal(vid, ref_vid)
+        np.testing.assert_array_equal(local, ref_local)
+        assert vid.dtype == ref_vid.dtype and local.dtype == ref_local.dtype
