@@ -832,20 +832,33 @@ def _ground_reflectance(px, py, rf, same, opp, tracks, seed, tex):
 
 
 @_jit
-def lidar_surface(
-    t, prim, normals, dirs, idx, R, T, mat_f, colour_f, aux_f, refl_tab, rf, same, opp, tracks, seed, tex
-):
-    """The LiDAR's returns idx (K,) of a scan (t (R,) float32, prim (R,) uint32, normals (R,3), unit
-    directions dirs (R,3), velodyne frame): (range (K,), triangle (K,) int64, unit direction (K,3),
-    |cos incidence| (K,), hit points (K,3) float32 in W, reflectance (K,) as
-    `surface(want="reflectance")`). R, T: float32 rotation and translation W <- velodyne."""
-    k = len(idx)
+def lidar_surface(t, prim, normals, dirs, laser, R, T, mesh_f, rf, same, opp, tracks, seed, tex, sensor):
+    """The returns of a scan (t (R,) float32 ranges, prim (R,) uint32, normals (R,3), unit directions
+    dirs (R,3) in the velodyne frame, laser (R,) their laser) as `lidar.scan`'s numpy reference makes
+    them: the rays within [min_range, max_range] (K), with (range (K,), triangle (K,) int64, unit
+    direction (K,3), |cos incidence| (K,), reflectance (K,) as `surface(want="reflectance")`, material
+    (K,) uint8, received power (K,), the laser's range bias (K,) and the paint's tilt (K,) radians).
+
+    R, T: float32 rotation and translation W <- velodyne. mesh_f: (mat (F,), colour (F,3), aux (F,),
+    REFLECTANCE). sensor: (bias (64,) float32, min_range, max_range, power_range, paint_tilt)."""
+    mat_f, colour_f, aux_f, refl_tab = mesh_f
+    bias, min_range, max_range, power_range, paint_tilt = sensor
+    lo, hi, pr, ptilt = np.float32(min_range), np.float32(max_range), np.float32(power_range), F(paint_tilt)
+    k = 0
+    idx = np.empty(len(t), dtype=np.int64)
+    for i in range(len(t)):
+        if np.isfinite(t[i]) and t[i] <= hi and t[i] >= lo:
+            idx[k] = i
+            k += 1
     r = np.empty(k, dtype=np.float32)
     tri = np.empty(k, dtype=np.int64)
     di = np.empty((k, 3), dtype=np.float32)
     cos_inc = np.empty(k, dtype=np.float32)
-    pw = np.empty((k, 3), dtype=np.float32)
     refl = np.empty(k, dtype=np.float32)
+    mat = np.empty(k, dtype=np.uint8)
+    power = np.empty(k, dtype=np.float32)
+    lbias = np.empty(k, dtype=np.float32)
+    tilt = np.zeros(k, dtype=np.float32)
     for j in range(k):
         i = idx[j]
         rr = t[i]
@@ -854,13 +867,14 @@ def lidar_surface(
         d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
         di[j, 0], di[j, 1], di[j, 2] = d0, d1, d2
-        cos_inc[j] = abs(n0 * d0 + n1 * d1 + n2 * d2)
+        ci = abs(n0 * d0 + n1 * d1 + n2 * d2)
+        cos_inc[j] = ci
         q0, q1, q2 = d0 * rr, d1 * rr, d2 * rr
         px = q0 * R[0, 0] + q1 * R[0, 1] + q2 * R[0, 2] + T[0]
         py = q0 * R[1, 0] + q1 * R[1, 1] + q2 * R[1, 2] + T[1]
         pz = q0 * R[2, 0] + q1 * R[2, 1] + q2 * R[2, 2] + T[2]
-        pw[j, 0], pw[j, 1], pw[j, 2] = px, py, pz
         m = mat_f[f]
+        mat[j] = m
         v = np.float32(refl_tab[m]) * (F(0.85) + F(0.3) * cell(px, py, pz, 0.05, seed + 11))
         if m == _GROUND:
             v = _ground_reflectance(px, py, rf, same, opp, tracks, seed, tex)
@@ -875,8 +889,14 @@ def lidar_surface(
         elif m == _PAINT:
             mean = (colour_f[f, 0] + colour_f[f, 1] + colour_f[f, 2]) / F(3.0)
             v = F(0.15) + F(0.35) * mean
-        refl[j] = _clip01(v)
-    return r, tri, di, cos_inc, pw, refl
+            # a car body is curved where the mesh is flat: its normal turns patch by patch
+            tilt[j] = ptilt * cell(px, py, pz, 0.25, seed + 31)
+        v = _clip01(v)
+        refl[j] = v
+        rq = rr / pr
+        power[j] = v * ci / (F(1.0) + rq * rq)
+        lbias[j] = bias[laser[i]]
+    return r, tri, di, cos_inc, refl, mat, power, lbias, tilt
 
 
 @_jit

@@ -115,20 +115,21 @@ def scan(
     _, tensor = _beam_tensor(cfg)
     ans = scene.cast_rays(tensor, nthreads=1)
     t = ans["t_hit"].numpy()
-    ok = np.isfinite(t) & (t <= cfg.max_range) & (t >= cfg.min_range)
-    idx = np.nonzero(ok)[0]
     R = T_W_from_velo[:3, :3].astype(np.float32)
+    bias = _laser_bias(cfg.bias_sigma)
     if kernels_backend() == "numba":
         from kitti.synth import kernels as K
         from kitti.synth.textures import _noise_textures
 
-        r, tri, di, cos_inc, p_W, refl = K.lidar_surface(
-            t, ans["primitive_ids"].numpy(), ans["primitive_normals"].numpy(), d, idx, R,
-            T_W_from_velo[:3, 3].astype(np.float32), mesh.mat, mesh.colour, mesh.aux, REFLECTANCE,
-            *K.road_params(road, tex_seed), tex_seed, _noise_textures(),
+        sensor = (bias, cfg.min_range, cfg.max_range, cfg.power_range, cfg.paint_tilt)
+        r, tri, di, cos_inc, refl, mat, power, laser_bias, tilt = K.lidar_surface(
+            t, ans["primitive_ids"].numpy(), ans["primitive_normals"].numpy(), d, laser, R,
+            T_W_from_velo[:3, 3].astype(np.float32), (mesh.mat, mesh.colour, mesh.aux, REFLECTANCE),
+            *K.road_params(road, tex_seed), tex_seed, _noise_textures(), sensor,
         )  # fmt: skip
-        mat = mesh.mat[tri]
     else:  # the numpy reference of `kernels.lidar_surface`
+        ok = np.isfinite(t) & (t <= cfg.max_range) & (t >= cfg.min_range)
+        idx = np.nonzero(ok)[0]
         r = t[idx]
         tri = ans["primitive_ids"].numpy()[idx].astype(np.int64)
         n = ans["primitive_normals"].numpy()[idx]
@@ -139,21 +140,21 @@ def scan(
         n_W = rotate(n, R)
         mat = mesh.mat[tri]
         refl = surface(mat, mesh.colour[tri], mesh.aux[tri], p_W, n_W, road, tex_seed, want="reflectance")
-    # detection: received power ~ reflectance * cos(incidence) / range^2
-    power = refl * cos_inc / (1.0 + (r / cfg.power_range) ** 2)
+        # detection: received power ~ reflectance * cos(incidence) / range^2
+        power = refl * cos_inc / (1.0 + (r / cfg.power_range) ** 2)
+        laser_bias = bias[laser[idx]]
+        # a car body is curved where our meshes are flat: each ~25 cm patch of paint turns its normal
+        tilt = np.zeros(len(r), dtype=np.float32)
+        pt = mat == Mat.PAINT
+        tilt[pt] = cfg.paint_tilt * cell_noise(p_W[pt, 0], p_W[pt, 1], p_W[pt, 2], 0.25, tex_seed + 31)
     p_keep = (1.0 - np.exp(-power / cfg.detect_power)) * (1.0 - cfg.random_dropout)
     p_keep[mat == Mat.GLASS] *= 0.3
     keep = rng.random(len(r)) < p_keep
     # range errors: noise + the laser's fixed bias; foliage returns from inside the crown
-    bias = _laser_bias(cfg.bias_sigma)
-    dr = rng.normal(0.0, cfg.range_sigma, len(r)).astype(np.float32) + bias[laser[idx]]
+    dr = rng.normal(0.0, cfg.range_sigma, len(r)).astype(np.float32) + laser_bias
     fol = mat == Mat.FOLIAGE
     dr[fol] += rng.exponential(0.12, int(fol.sum())).astype(np.float32)
     r2 = r + dr
-    # a car body is curved where our meshes are flat: each ~25 cm patch of paint turns its normal away
-    tilt = np.zeros(len(r), dtype=np.float32)
-    pt = mat == Mat.PAINT
-    tilt[pt] = cfg.paint_tilt * cell_noise(p_W[pt, 0], p_W[pt, 1], p_W[pt, 2], 0.25, tex_seed + 31)
     noise = rng.normal(0.0, 0.02, len(r)).astype(np.float32)
     inten = intensity_reading(mat, refl, cos_inc, r, noise, cfg, tilt=tilt)
     if kernels_backend() == "numba":
