@@ -1,6 +1,6 @@
 """Benchmark of `frustal evaluate`'s metric (`eval.kitti_metric.evaluate`) on a KITTI-val-size set (3,769
 frames) against a naive per-frame Python loop of the same rules (pure-Python box clipping and matching),
-in the same run, on the same frames; the two must give the same numbers.
+in the same run, on the same frames; the two must give the same numbers (AP, AOS and the heading error).
 
 The frames are synthesised here: objects of KITTI's types at random places in front of a KITTI-like camera
 (2D boxes projected from the 3D boxes), DontCare regions, and detections that are jittered copies of the
@@ -32,6 +32,8 @@ from eval.kitti_metric import (  # noqa: E402
     BOX_KINDS,
     CLASSES,
     DIFFICULTIES,
+    HEADING_IOU,
+    HEADING_LEVEL,
     MAX_OCCLUSION,
     MAX_TRUNCATION,
     MIN_HEIGHT,
@@ -41,6 +43,7 @@ from eval.kitti_metric import (  # noqa: E402
     average_precision,
     evaluate,
     has_orientation,
+    heading_summary,
     score_thresholds,
 )
 from kitti.labels import Labels, box3d_corners  # noqa: E402
@@ -206,7 +209,7 @@ def _naive_stats(ov, gt_ign, det_ign, score, dc_share, min_ov, compute_fp, thres
     below = [compute_fp and score[j] < thresh for j in range(nd)]
     tp = fp = fn = 0
     sim = 0.0
-    scores = []
+    scores, pairs = [], []
     for i in range(ng):
         best, valid, max_iou, took_ignored = -1, None, 0.0, False
         for j in range(nd):
@@ -228,6 +231,7 @@ def _naive_stats(ov, gt_ign, det_ign, score, dc_share, min_ov, compute_fp, thres
             if aos:
                 sim += (1 + math.cos(g_alpha[i] - d_alpha[best])) / 2
             scores.append(score[best])
+            pairs.append((best, i))
             assigned[best] = True
     if compute_fp:
         fp = sum(1 for j in range(nd) if not (assigned[j] or det_ign[j] != 0 or below[j]))
@@ -236,7 +240,7 @@ def _naive_stats(ov, gt_ign, det_ign, score, dc_share, min_ov, compute_fp, thres
                 if not (assigned[j] or det_ign[j] != 0 or below[j]) and share[j] > min_ov:
                     assigned[j] = True
                     fp -= 1
-    return tp, fp, fn, sim, scores
+    return tp, fp, fn, sim, scores, pairs
 
 
 def naive_evaluate(gts: list[Labels], dets: list[Labels], cfg: MetricConfig) -> dict:
@@ -296,7 +300,7 @@ def naive_evaluate(gts: list[Labels], dets: list[Labels], cfg: MetricConfig) -> 
                 for t, thresh in enumerate(th):
                     for (g, d, ov, share), (gi, di) in zip(frames, flags):
                         dc = share if kind == "2d" else []
-                        tp, fp, fn, sim, _ = _naive_stats(
+                        tp, fp, fn, sim, _, _ = _naive_stats(
                             ov[kind], gi, di, d.score, dc, thr, True, thresh, with_aos, g.alpha, d.alpha
                         )
                         counts[t] += (tp, fp, fn, sim)
@@ -304,12 +308,23 @@ def naive_evaluate(gts: list[Labels], dets: list[Labels], cfg: MetricConfig) -> 
                 res[kind][diff] = ap
                 if kind == "2d":
                     res["aos"][diff] = orient if with_aos else None
+            if level == HEADING_LEVEL and aos_on:
+                errs = []
+                for (g, d, ov, _share), (gi, di) in zip(frames, flags):
+                    pairs = _naive_stats(
+                        ov["2d"], gi, di, d.score, [], HEADING_IOU, False, 0.0, False, g.alpha, d.alpha
+                    )[5]
+                    for j, i in pairs:
+                        e = (d.alpha[j] - g.alpha[i] + math.pi) % (2 * math.pi) - math.pi
+                        errs.append(abs(math.degrees(e)))
+                res["heading"] = heading_summary(np.array(errs))
         out[name] = res
     return out
 
 
 def _same(fast: dict, naive: dict) -> float:
-    """Largest difference (AP points) between the two evaluators' numbers."""
+    """Largest difference between the two evaluators' numbers (AP points; the heading's median degrees
+    and shares); inf where one has a number the other lacks."""
     worst = 0.0
     for name in CLASSES:
         for kind in (*BOX_KINDS, "aos"):
@@ -320,6 +335,11 @@ def _same(fast: dict, naive: dict) -> float:
                     return math.inf
                 if a is not None:
                     worst = max(worst, abs(a - b))
+        a, b = fast[name].get("heading"), naive[name].get("heading")
+        if (a is None) != (b is None) or (a is not None and a["n"] != b["n"]):
+            return math.inf
+        if a is not None and a["n"]:
+            worst = max(worst, *(abs(a[k] - b[k]) for k in ("median_deg", "within_30", "flipped")))
     return worst
 
 
@@ -372,6 +392,7 @@ def main(argv: list[str] | None = None) -> int:
         "speedup_per_frame": (naive_s / n_naive) / (fast_s / args.frames),
         "max_ap_difference": diff,
         "car_moderate_3d_ap": fast_doc["classes"]["Car"]["3d"]["moderate"],
+        "car_heading": fast_doc["classes"]["Car"]["heading"],
         "n_sample_pts": N_SAMPLE_PTS,
     }
     print(f"{args.frames} frames, {n_obj} objects, {n_det} detections (load {result['load_1min']:.2f})")
@@ -380,7 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'naive per-frame loop':<26}{n_naive:>8}{naive_s:>10.2f}{result['naive_frames_per_s']:>11.1f}")
     print(
         f"speed-up per frame: {result['speedup_per_frame']:.0f}x; first call (compile/cache) {warm:.1f} s; "
-        f"largest AP difference between the two: {diff:.2e}"
+        f"largest difference between the two (AP, heading): {diff:.2e}"
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

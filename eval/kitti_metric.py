@@ -467,14 +467,16 @@ def heading_summary(err_deg: np.ndarray) -> dict[str, float | int | None]:
     }
 
 
-def heading_errors(c: _ClassData) -> np.ndarray:
+def heading_errors(c: _ClassData, pairs: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(K,) |wrap(alpha_det - alpha_gt)| in degrees of the class's matched pairs (the module docstring's
-    heading rule), in frame order."""
-    gt_ign, det_ign = _ignore_flags(c, HEADING_LEVEL)
-    frames = (c.ov["2d"], c.ov_off, c.gt_off, c.det_off, gt_ign, det_ign, c.det.score, c.dc_ov, c.dc_off)
-    alphas = (c.gt.alpha, c.det.alpha)
-    no_dc = np.zeros_like(c.n_dc)  # the first pass never looks at DontCare: unmatched detections stay out
-    _, tp_det, tp_gt = _sweep(*frames, no_dc, HEADING_IOU, False, False, *alphas, np.zeros(1))
+    heading rule), in frame order. pairs: the (detection, object) indices of the first pass at Hard in
+    2D at `HEADING_IOU`, where the AP's pass already made them."""
+    if pairs is None:
+        gt_ign, det_ign = _ignore_flags(c, HEADING_LEVEL)
+        frames = (c.ov["2d"], c.ov_off, c.gt_off, c.det_off, gt_ign, det_ign, c.det.score, c.dc_ov, c.dc_off)
+        no_dc = np.zeros_like(c.n_dc)  # the first pass never reads DontCare: unmatched detections stay out
+        pairs = _sweep(*frames, no_dc, HEADING_IOU, False, False, c.gt.alpha, c.det.alpha, np.zeros(1))[1:]
+    tp_det, tp_gt = pairs
     return np.degrees(angle_error(c.det.alpha[tp_det], c.gt.alpha[tp_gt]))
 
 
@@ -485,6 +487,7 @@ def _evaluate_class(name: str, c: _ClassData, cfg: MetricConfig, compute_aos: bo
     aos: dict[str, float | None] = {}
     n_gt: dict[str, int] = {}
     no_dc = np.zeros_like(c.n_dc)
+    pairs = None
     for level, diff in enumerate(DIFFICULTIES):
         gt_ign, det_ign = _ignore_flags(c, level)
         n = int((gt_ign == 0).sum())
@@ -508,15 +511,17 @@ def _evaluate_class(name: str, c: _ClassData, cfg: MetricConfig, compute_aos: bo
             )
             n_dc = c.n_dc if kind == "2d" else no_dc
             alphas = (c.gt.alpha, c.det.alpha)
-            tp_det = _sweep(*frames, n_dc, min_ov, False, False, *alphas, np.zeros(1))[1]
-            th = score_thresholds(c.det.score[tp_det], n)
+            first = _sweep(*frames, n_dc, min_ov, False, False, *alphas, np.zeros(1))
+            if kind == "2d" and level == HEADING_LEVEL and min_ov == HEADING_IOU:
+                pairs = first[1:]  # the heading's matching exactly (Pedestrian, Cyclist at 0.5)
+            th = score_thresholds(c.det.score[first[1]], n)
             with_aos = compute_aos and kind == "2d"
             counts = _sweep(*frames, n_dc, min_ov, True, with_aos, *alphas, th)[0]
             ap_value, aos_value = average_precision(counts, cfg.metric)
             ap[kind][diff] = ap_value
             if kind == "2d":
                 aos[diff] = aos_value if with_aos else None
-    heading = heading_summary(heading_errors(c)) if compute_aos else None
+    heading = heading_summary(heading_errors(c, pairs)) if compute_aos else None
     return ClassResult(ap=ap, aos=aos if compute_aos else None, n_gt=n_gt, heading=heading)
 
 
