@@ -159,15 +159,15 @@ class Parts:
         kx along x and ky along y and shifted by dx (unit units) before sizing: a cabin, a windscreen.
         jitter=(rng, amount): radial noise on the vertices (foliage)."""
         v, f = _templates()[template]
-        v = v.copy()
         if taper is not None:
+            v = v.copy()
             top = v[:, 2] > 0
             v[top, 0] = v[top, 0] * taper[0] + taper[2]
             v[top, 1] *= taper[1]
         if jitter is not None:
             rng, amount = jitter
-            v *= 1.0 + amount * rng.uniform(-1.0, 1.0, size=(len(v), 1))
-        v = v * np.asarray(size, dtype=np.float64)
+            v = v * (1.0 + amount * rng.uniform(-1.0, 1.0, size=(len(v), 1)))
+        v = v * np.asarray(size, dtype=np.float64)  # a new array: the template stays as it is
         if R is not None:
             v = v @ np.asarray(R).T
         v = v + np.asarray(center, dtype=np.float64)
