@@ -731,14 +731,16 @@ def shade(
     expo = np.float32(lp[_L_EXP])
     haze = np.float32(-lp[_L_HAZE])
     sun_k = F(0.35) if lp[_L_OVER] > 0 else F(1.0)
-    col = np.empty(3, dtype=np.float32)
-    env = np.empty(3, dtype=np.float32)
+    s0, s1, s2 = sun[0], sun[1], sun[2]
+    # per-channel constants and the pixel's colour as scalars, not small arrays (kept in registers)
+    g0, g1, g2 = srgb[0], srgb[1], srgb[2]
+    z0, z1, z2 = zen[0], zen[1], zen[2]
+    h0, h1, h2 = hor[0], hor[1], hor[2]
+    a0, a1, a2 = amb[0], amb[1], amb[2]
     for i in range(len(tri)):
         f = tri[i]
         if f < 0:
-            col[0], col[1], col[2] = sky_at(
-                dirs_unit[i, 0], dirs_unit[i, 1], dirs_unit[i, 2], lp, seed + 3, tex
-            )
+            c0, c1, c2 = sky_at(dirs_unit[i, 0], dirs_unit[i, 1], dirs_unit[i, 2], lp, seed + 3, tex)
         else:
             n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
             m = mat_f[f]
@@ -758,32 +760,46 @@ def shade(
             la = ambient * (F(0.55) + F(0.45) * n2)
             lb = F(0.08) * (F(0.5) - F(0.5) * n2)
             ls = ndl[i] * sh * sun_k
-            col[0] = r * (la * amb[0] + lb + ls * srgb[0])
-            col[1] = g * (la * amb[1] + lb + ls * srgb[1])
-            col[2] = b * (la * amb[2] + lb + ls * srgb[2])
+            c0 = r * (la * a0 + lb + ls * g0)
+            c1 = g * (la * a1 + lb + ls * g1)
+            c2 = b * (la * a2 + lb + ls * g2)
             if gloss > 0:
                 cos = min(max(-facing[i], F(0.0)), F(1.0))
                 d0, d1, d2 = dirs_unit[i, 0], dirs_unit[i, 1], dirs_unit[i, 2]
-                c2 = F(2.0) * cos
-                q0, q1, q2 = d0 + c2 * n0, d1 + c2 * n1, d2 + c2 * n2
+                k2 = F(2.0) * cos
+                q0, q1, q2 = d0 + k2 * n0, d1 + k2 * n1, d2 + k2 * n2
                 fres = F(0.04) + F(0.96) * ipow(F(1.0) - cos, 5)
                 tz = min(max(q2 * F(2.5), F(0.0)), F(1.0))
-                for c in range(3):
-                    env[c] = F(0.08) if q2 < 0 else hor[c] + (zen[c] - hor[c]) * tz
-                cs = min(max(q0 * sun[0] + q1 * sun[1] + q2 * sun[2], F(0.0)), F(1.0))
+                cs = min(max(q0 * s0 + q1 * s1 + q2 * s2, F(0.0)), F(1.0))
                 spec = ipow(cs, 80) * sh * F(4.0)
                 kg = gloss * (fres + F(0.1) * gloss)
                 ks = gloss * spec
-                for c in range(3):
-                    col[c] += kg * env[c] + ks * srgb[c]
+                c0 += kg * _sky_env(q2, h0, z0, tz) + ks * g0
+                c1 += kg * _sky_env(q2, h1, z1, tz) + ks * g1
+                c2 += kg * _sky_env(q2, h2, z2, tz) + ks * g2
             th = np.exp(haze * (t[i] * ray_len[i]))
-            for c in range(3):
-                col[c] = col[c] * th + (hor[c] * F(0.9)) * (F(1.0) - th)
+            c0 = c0 * th + (h0 * F(0.9)) * (F(1.0) - th)
+            c1 = c1 * th + (h1 * F(0.9)) * (F(1.0) - th)
+            c2 = c2 * th + (h2 * F(0.9)) * (F(1.0) - th)
         vk = vignette[i] * expo
-        for c in range(3):
-            x = col[c] * vk * tint[c] * F(1024.0)
-            x = min(max(x, F(0.0)), F(4095.0))
-            img[i, c] = lut[np.int32(x)]
+        img[i, 0] = _tone(c0, vk, tint[0], lut)
+        img[i, 1] = _tone(c1, vk, tint[1], lut)
+        img[i, 2] = _tone(c2, vk, tint[2], lut)
+
+
+@_jit_inline
+def _sky_env(q2, hor, zen, tz):
+    """The sky a glossy surface reflects in one channel: horizon -> zenith by the reflected ray's
+    elevation, dark ground below the horizon."""
+    return F(0.08) if q2 < 0 else hor + (zen - hor) * tz
+
+
+@_jit_inline
+def _tone(x, vk, tint, lut):
+    """One channel's radiance through exposure x vignetting (vk), white balance and the tone LUT."""
+    x = x * vk * tint * F(1024.0)
+    x = min(max(x, F(0.0)), F(4095.0))
+    return lut[np.int32(x)]
 
 
 @_jit
