@@ -56,8 +56,8 @@ for _m, _s, _a in GRAIN:
     _GRAIN_SCALE[_m], _GRAIN_AMP[_m] = _s, _a
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
-# per-point helpers that take arrays: inlined into the pixel loops (measured: a call per pixel costs
-# more than the helper's work; the sky, a few pixels a frame, stays a call)
+# per-point helpers: inlined into the pixel loops (measured: a call per pixel costs more than the
+# helper's work, for the sky and the parts' albedo too)
 _jit_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 F = np.float32
@@ -360,7 +360,7 @@ def _facade_albedo(c0, c1, c2, aux, px, py, pz, nx, ny, nz, seed, tex, gloss):
     return _clip01(r), _clip01(g), _clip01(b), gloss
 
 
-@_jit
+@_jit_inline
 def _part_albedo(m, r, g, b, px, py, pz, seed, gloss):
     """The albedo of the other materials: cell-noise grain, paving joints, leaves, cloth and skin."""
     if m == _FOLIAGE:
@@ -428,7 +428,7 @@ def light_params(light) -> np.ndarray:
     )
 
 
-@_jit
+@_jit_inline
 def sky_at(d0, d1, d2, lp, seed, tex):
     """`kitti.synth.camera.sky_colour` (with clouds) of one unit view direction -> (r, g, b)."""
     el = min(max(d2, F(-0.2)), F(1.0))
