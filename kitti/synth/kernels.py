@@ -805,15 +805,22 @@ def _tone(x, vk, tint, lut):
 @_jit
 def finish(img, noise, oy, ox):
     """(H,W,3) uint8 of a tone-mapped (H,W,3) float32 image plus the window (oy, ox) of the fixed
-    sensor-noise tile times 0.012, rounded and clipped."""
+    sensor-noise tile times 0.012, rounded and clipped. Row by row over contiguous (W*3,) runs: the
+    inner loop vectorises."""
     H, W = img.shape[0], img.shape[1]
+    n = W * 3
+    src = img.reshape(H, n)
+    tile = noise.reshape(noise.shape[0], noise.shape[1] * 3)
     out = np.empty((H, W, 3), dtype=np.uint8)
+    dst = out.reshape(H, n)
     for v in range(H):
-        for u in range(W):
-            for c in range(3):
-                x = img[v, u, c] + noise[oy + v, ox + u, c] * F(0.012)
-                x = min(max(x * F(255.0) + F(0.5), F(0.0)), F(255.0))
-                out[v, u, c] = np.uint8(x)
+        a = src[v]
+        b = tile[oy + v, ox * 3 : ox * 3 + n]
+        o = dst[v]
+        for k in range(n):
+            x = a[k] + b[k] * F(0.012)
+            x = min(max(x * F(255.0) + F(0.5), F(0.0)), F(255.0))
+            o[k] = np.uint8(x)
     return out
 
 

@@ -257,3 +257,11 @@ def test_object_vertices_equal_unique_and_searchsorted() -> None:
         np.testing.assert_array_equal(vid, ref_vid)
         np.testing.assert_array_equal(local, ref_local)
         assert vid.dtype == ref_vid.dtype and local.dtype == ref_local.dtype
+
+
+def test_finish_equals_numpy() -> None:
+    rng = np.random.default_rng(9)
+    img = rng.uniform(-0.05, 1.05, (7, 11, 3)).astype(np.float32)
+    noise = rng.normal(size=(7 + 32, 11 + 32, 3)).astype(np.float32)
+    ref = np.clip((img + noise[3 : 3 + 7, 5 : 5 + 11] * 0.012) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    np.testing.assert_array_equal(K.finish(img, noise, 3, 5), ref)
