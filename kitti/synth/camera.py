@@ -370,12 +370,17 @@ def _cast_primary(scene, cc: _CameraCache, mesh: SceneMesh, fn: np.ndarray, W_: 
 def _sun_occluded(scene, origins: np.ndarray, sun_velo: np.ndarray) -> np.ndarray:
     """Shadow rays from origins (K,3) float32 (velodyne frame) towards the sun (unit, velodyne frame):
     (K,) whether each one is blocked within 300 m."""
-    import open3d as o3d
-
     srays = np.empty((len(origins), 6), dtype=np.float32)
     srays[:, :3] = origins
     srays[:, 3:] = sun_velo
-    return scene.test_occlusions(o3d.core.Tensor.from_numpy(srays), tnear=0.0, tfar=300.0, nthreads=1).numpy()
+    return _occluded(scene, srays)
+
+
+def _occluded(scene, rays: np.ndarray) -> np.ndarray:
+    """(K,) whether each ray (K,6) float32 (origin, direction; velodyne frame) is blocked within 300 m."""
+    import open3d as o3d
+
+    return scene.test_occlusions(o3d.core.Tensor.from_numpy(rays), tnear=0.0, tfar=300.0, nthreads=1).numpy()
 
 
 @dataclass
@@ -609,11 +614,10 @@ def _render_compiled(scene, mesh, road, light, seed, size, shadows, timings, ste
         ss = 2 if step == 1 else 1  # as `_render_reference`: a quarter of the rays, bilinearly spread
         fr = frames()
         R_vW = fr.T_velo_from_W[:3, :3].astype(np.float32)
-        pix, org = K.shadow_rays(tri, ndl, p, nrm, W_, ss, R_vW, fr.T_velo_from_W[:3, 3].astype(np.float32))
+        T_vW = fr.T_velo_from_W[:3, 3].astype(np.float32)
+        pix, srays = K.shadow_rays(tri, ndl, p, nrm, W_, ss, R_vW, T_vW, R_vW @ sun)
         if len(pix):
-            lit, ws = K.shadow_grid(
-                pix, _sun_occluded(scene, org, R_vW @ sun).astype(np.bool_), tri, W_, H_, ss
-            )
+            lit, ws = K.shadow_grid(pix, _occluded(scene, srays).astype(np.bool_), tri, W_, H_, ss)
             up = cv2.resize(lit, (W_, H_), interpolation=cv2.INTER_LINEAR).reshape(-1)
             upw = cv2.resize(ws, (W_, H_), interpolation=cv2.INTER_LINEAR).reshape(-1)
             shadow_mode = 1

@@ -664,9 +664,10 @@ def hit_geometry(
 
 
 @_jit
-def shadow_rays(tri, ndl, p, nrm, W, ss, R, T):
+def shadow_rays(tri, ndl, p, nrm, W, ss, R, T, sun):
     """Shadow rays of the hit pixels on every ss-th row and column that face the sun: (pixel (K,)
-    int64, origins (K,3) float32 in the velodyne frame, 3 cm off the surface)."""
+    int64, rays (K,6) float32 in the velodyne frame: origins 3 cm off the surface, then the sun's
+    direction sun (3,))."""
     n = len(tri)
     H = n // W
     pix = np.empty(-(-H // ss) * -(-W // ss), dtype=np.int64)
@@ -676,7 +677,7 @@ def shadow_rays(tri, ndl, p, nrm, W, ss, R, T):
             if tri[i] >= 0 and ndl[i] > 0:
                 pix[k] = i
                 k += 1
-    org = np.empty((k, 3), dtype=np.float32)
+    rays = np.empty((k, 6), dtype=np.float32)
     off = F(0.03)
     for j in range(k):
         i = pix[j]
@@ -684,8 +685,9 @@ def shadow_rays(tri, ndl, p, nrm, W, ss, R, T):
         q1 = p[i, 1] + off * nrm[i, 1]
         q2 = p[i, 2] + off * nrm[i, 2]
         for c in range(3):
-            org[j, c] = q0 * R[c, 0] + q1 * R[c, 1] + q2 * R[c, 2] + T[c]
-    return pix[:k], org
+            rays[j, c] = q0 * R[c, 0] + q1 * R[c, 1] + q2 * R[c, 2] + T[c]
+            rays[j, 3 + c] = sun[c]
+    return pix[:k], rays
 
 
 @_jit

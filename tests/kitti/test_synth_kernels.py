@@ -200,7 +200,10 @@ def test_shadow_rays_pick_the_grid_pixels_that_face_the_sun(W: int, H: int, ss: 
     p = rng.normal(size=(n, 3)).astype(np.float32)
     nrm = rng.normal(size=(n, 3)).astype(np.float32)
     R, T = np.eye(3, dtype=np.float32)[[1, 2, 0]], np.array([0.5, -1.0, 2.0], np.float32)
-    pix, org = K.shadow_rays(tri, ndl, p, nrm, W, ss, R, T)
+    sun = np.array([0.6, 0.0, 0.8], np.float32)
+    pix, rays = K.shadow_rays(tri, ndl, p, nrm, W, ss, R, T, sun)
+    org = rays[:, :3]
+    np.testing.assert_array_equal(rays[:, 3:], np.broadcast_to(sun, (len(pix), 3)))
     v, u = np.divmod(np.arange(n), W)
     want = np.nonzero((tri >= 0) & (v % ss == 0) & (u % ss == 0) & (ndl > 0))[0]
     np.testing.assert_array_equal(pix, want)
