@@ -39,9 +39,9 @@ def encode_png(image: np.ndarray) -> bytes:
     """An (H,W,3) uint8 RGB image as PNG bytes (8-bit RGB, not interlaced).
 
     With ISA-L's deflate (the `isal` package) every row is Sub-filtered (each byte minus the one a
-    pixel to its left) and the rows compressed at its level 1 in one IDAT chunk: about 4x
-    OpenCV's PNG encoder for files a few per cent larger. Without `isal`, OpenCV's encoder (its default
-    level). Either way the file decodes to the same pixels."""
+    pixel to its left) and the rows compressed at its level 1 in one IDAT chunk: several times faster
+    than OpenCV's PNG encoder for files of about the same size (benchmarks/README.md). Without `isal`,
+    OpenCV's encoder (its default level). Either way the file decodes to the same pixels."""
     img = np.ascontiguousarray(image)
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise ValueError(f"encode_png: need (H,W,3) uint8, got {img.shape} {img.dtype}")
@@ -62,7 +62,9 @@ def encode_png(image: np.ndarray) -> bytes:
     filtered[:, 0] = 1  # filter type Sub
     filtered[:, 1:4] = rows[:, :3]
     np.subtract(rows[:, 3:], rows[:, :-3], out=filtered[:, 4:])  # modulo 256, as PNG's filters are
-    idat = isal_zlib.compress(filtered, 1)  # ISA-L level 1 of 0-3: 0 keeps far less
+    # ISA-L's level 1 of 0-3 (0 compresses far less) with a 512-byte window (zlib's smallest): faster,
+    # and no larger on the generator's images, than the 32 KiB default
+    idat = isal_zlib.compress(filtered, 1, 9)
 
     def chunk(kind: bytes, data: bytes) -> bytes:
         crc = isal_zlib.crc32(data, isal_zlib.crc32(kind))
