@@ -141,3 +141,19 @@ def test_train_heading_then_detect_writes_alpha_and_rotation_y(kitti_sample, tin
         assert angle_error(rotation_from_alpha(d.alpha, d.location), d.rotation_y).max() < 0.015
     doc = evaluate([ds.labels(f) for f in ds.ids()], dets)
     assert doc["classes"]["Car"]["aos"] is not None  # orientation given: AOS is scored
+
+
+def test_the_shipped_networks_carry_a_heading_fitted_on_their_frozen_trunks():
+    """`detect`'s default networks write an orientation: each has the bins heading, fitted by
+    `frustal train-heading` (the command recorded as run, with relative paths, as detector/models/README.md
+    gives it), and its median validation error is recorded."""
+    from detector.checkpoint import load_checkpoint
+    from detector.pipeline import DEFAULT_ENSEMBLE, DEFAULT_PRETRAINED_CHECKPOINT
+
+    for path in (*DEFAULT_ENSEMBLE, DEFAULT_PRETRAINED_CHECKPOINT):
+        model, meta = load_checkpoint(path)
+        assert model.cfg.heading == "bins", path.name
+        fit = meta["heading_fit"]
+        assert fit["command"].startswith(f"frustal train-heading detector/models/{path.name} data/"), path.name
+        assert not any(tok.startswith("/") for tok in fit["command"].split()), fit["command"]
+        assert 0 < min(fit["val_median_deg"]) < 10, path.name
