@@ -154,6 +154,7 @@ def test_the_shipped_networks_carry_a_heading_fitted_on_their_frozen_trunks():
         model, meta = load_checkpoint(path)
         assert model.cfg.heading == "bins", path.name
         fit = meta["heading_fit"]
-        assert fit["command"].startswith(f"frustal train-heading detector/models/{path.name} data/"), path.name
+        recipe = f"frustal train-heading detector/models/{path.name} data/"
+        assert fit["command"].startswith(recipe), path.name
         assert not any(tok.startswith("/") for tok in fit["command"].split()), fit["command"]
         assert 0 < min(fit["val_median_deg"]) < 10, path.name
