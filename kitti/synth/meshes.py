@@ -141,6 +141,7 @@ class Parts:
         self._mat: list[int] = []
         self._colour: list[np.ndarray] = []
         self._aux: list[float] = []
+        self._one_colour = True  # every part has one colour (3,), none a colour a face
         self._nv = 0
 
     def add(
@@ -185,6 +186,7 @@ class Parts:
         c = np.asarray(colour, dtype=np.float32)
         self._n.append(n)
         self._mat.append(int(mat))
+        self._one_colour = self._one_colour and c.shape == (3,)
         self._colour.append(c if c.shape == (3,) else np.broadcast_to(c, (n, 3)))
         self._aux.append(aux)
 
@@ -193,7 +195,7 @@ class Parts:
         n = np.array(self._n, dtype=np.int64)
         mat = np.repeat(np.array(self._mat, dtype=np.uint8), n)
         aux = np.repeat(np.array(self._aux, dtype=np.float32), n)
-        if all(c.shape == (3,) for c in self._colour):
+        if self._one_colour:
             colour = np.repeat(np.array(self._colour, dtype=np.float32).reshape(-1, 3), n, axis=0)
         else:
             colour = np.concatenate([np.broadcast_to(c, (k, 3)) for c, k in zip(self._colour, self._n)])
