@@ -57,6 +57,7 @@ from detector.pipeline import (
     NMS_SPACE,
     NMS_SPACES,
     default_checkpoint,
+    shipped_checkpoint,
 )
 
 # ------------------------------------------------------------------------------------------------ train
@@ -255,7 +256,8 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=None,
         help=(
-            "detector checkpoint; repeat it for an ensemble: the members' softmax outputs and boxes are "
+            "detector checkpoint, or the name of a shipped one (kitti: KITTI's eight types, for gt "
+            "proposals); repeat it for an ensemble: the members' softmax outputs and boxes are "
             "averaged (default: shipped with frustal, the ensemble "
             f"{', '.join(p.name for p in DEFAULT_ENSEMBLE)} for gt proposals, "
             f"{DEFAULT_PRETRAINED_CHECKPOINT.name} with a Background class for any other source)"
@@ -311,7 +313,7 @@ def run_detect(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     is_gt = args.proposals.split(":", 1)[0] == "gt"
     given = args.checkpoint
-    ckpts = [Path(c) for c in given] if given else list(default_checkpoint(args.proposals))
+    ckpts = [shipped_checkpoint(c) for c in given] if given else list(default_checkpoint(args.proposals))
     for ckpt in ckpts:
         if not ckpt.is_file():
             hint = (

@@ -47,6 +47,21 @@ NMS_SPACE = "image"
 dropped, and where it is measured (chosen on a synthetic val split: results/README.md)."""
 
 
+def shipped_checkpoint(spec: str | Path) -> Path:
+    """A ``--checkpoint`` argument -> its file: a path as given, or the name (stem) of a network shipped
+    in detector/models/ (``default``, ``default_seed1``, ``default_pretrained``, ``kitti``), so that an
+    installed frustal's networks can be named without knowing where the package lies. A path that exists
+    wins over a shipped name."""
+    path = Path(spec)
+    if path.is_file() or path.suffix or len(path.parts) > 1:
+        return path
+    shipped = _MODELS / f"{spec}.pt"
+    if shipped.is_file():
+        return shipped
+    names = sorted(p.stem for p in _MODELS.glob("*.pt"))
+    raise FileNotFoundError(f"{spec}: no such checkpoint file, nor a shipped network ({', '.join(names)})")
+
+
 def default_checkpoint(proposals: str) -> tuple[Path, ...]:
     """The shipped checkpoint(s) that match a proposal source spec (several = an ensemble).
 

@@ -278,6 +278,40 @@ def test_shipped_ensemble_members_agree_and_differ():
     assert all(not torch.equal(w[i], w[j]) for i in range(5) for j in range(i + 1, 5))
 
 
+def test_a_shipped_network_by_name(kitti_sample, tmp_path, capsys):
+    """`--checkpoint kitti` names the shipped KITTI-type network (the installed package's file); a path
+    that exists is taken as given, and an unknown name lists the shipped ones."""
+    from detector.checkpoint import load_checkpoint
+    from detector.pipeline import shipped_checkpoint
+    from eval.kitti_metric import read_results
+
+    kitti = shipped_checkpoint("kitti")
+    _, meta = load_checkpoint(kitti)
+    assert meta["class_names"] == [
+        "Car",
+        "Van",
+        "Truck",
+        "Pedestrian",
+        "Person_sitting",
+        "Cyclist",
+        "Tram",
+        "Misc",
+    ]
+    here = tmp_path / "kitti"
+    here.write_bytes(b"")
+    assert shipped_checkpoint(here) == here
+    with pytest.raises(FileNotFoundError, match="default_pretrained, default_seed1.*kitti"):
+        shipped_checkpoint("nosuchnet")
+    out = tmp_path / "pred"
+    assert (
+        detect_main([str(kitti_sample), "--proposals", "gt", "--checkpoint", "kitti", "--out", str(out)]) == 0
+    )
+    types = {t for f in out.glob("*.txt") for t in read_results(f).type}
+    assert types and types <= set(meta["class_names"]) and "Car" in types
+    rc = detect_main([str(kitti_sample), "--proposals", "gt", "--checkpoint", "nosuchnet", "--out", str(out)])
+    assert rc == 1 and "nosuchnet" in capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def second_checkpoint(tiny_stores, tmp_path_factory):
     """Another tiny network (seed 7): an ensemble mate for `tiny_checkpoint`."""

@@ -148,9 +148,9 @@ def test_the_shipped_networks_carry_a_heading_fitted_on_their_frozen_trunks():
     `frustal train-heading` (the command recorded as run, with relative paths, as detector/models/README.md
     gives it), and its median validation error is recorded."""
     from detector.checkpoint import load_checkpoint
-    from detector.pipeline import DEFAULT_ENSEMBLE, DEFAULT_PRETRAINED_CHECKPOINT
+    from detector.pipeline import DEFAULT_ENSEMBLE, DEFAULT_PRETRAINED_CHECKPOINT, shipped_checkpoint
 
-    for path in (*DEFAULT_ENSEMBLE, DEFAULT_PRETRAINED_CHECKPOINT):
+    for path in (*DEFAULT_ENSEMBLE, DEFAULT_PRETRAINED_CHECKPOINT, shipped_checkpoint("kitti")):
         model, meta = load_checkpoint(path)
         assert model.cfg.heading == "bins", path.name
         fit = meta["heading_fit"]
