@@ -284,19 +284,11 @@ def test_a_shipped_network_by_name(kitti_sample, tmp_path, capsys):
     from detector.checkpoint import load_checkpoint
     from detector.pipeline import shipped_checkpoint
     from eval.kitti_metric import read_results
+    from kitti.classes import KITTI_TYPES
 
     kitti = shipped_checkpoint("kitti")
     _, meta = load_checkpoint(kitti)
-    assert meta["class_names"] == [
-        "Car",
-        "Van",
-        "Truck",
-        "Pedestrian",
-        "Person_sitting",
-        "Cyclist",
-        "Tram",
-        "Misc",
-    ]
+    assert tuple(meta["class_names"]) == KITTI_TYPES
     here = tmp_path / "kitti"
     here.write_bytes(b"")
     assert shipped_checkpoint(here) == here
