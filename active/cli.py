@@ -78,7 +78,9 @@ def configure_active(parser: argparse.ArgumentParser) -> None:
         help="a person's run: the pool from this split's frames, which need no label_2 (setting pretrained)",
     )
     g.add_argument("--stores", metavar="DIR", help="use the pool/, val/, test/ stores in DIR (no building)")
-    g.add_argument("--no-full", action="store_true", help="skip the fully trained reference")
+    g.add_argument(
+        "--no-full", action="store_true", help="skip the fully trained reference (kept by the run's resumes)"
+    )
     add_device_argument(g)
     g.add_argument("--quiet", action="store_true", help="no progress output")
     c = parser.add_argument_group("cells and executors (a cluster: docs/cluster.md)")
@@ -177,7 +179,8 @@ def _grid(args: argparse.Namespace) -> int:
         )
         return 0
     workers = args.workers if args.workers is not None else cfg.workers
-    full = cfg.loop.full_reference and not args.no_full
+    # a run made with --no-full stays without the reference on a resume (`--cells full` still trains it)
+    full = cfg.loop.full_reference and not args.no_full and not info.get("no_full", False)
     cells = parse_cells(args.cells, info["strategies"], info["repeats"]) if args.cells else None
     results = run_grid(
         run_dir,
@@ -233,6 +236,7 @@ def _prepare(args: argparse.Namespace, run_dir: Path) -> tuple:
         progress=not args.quiet,
         stores_from=args.stores,
         pool_split=args.pool_split,
+        no_full=args.no_full,
     )
     recall = info["setting"] == "pretrained" and info.get("data") and not (run_dir / "recall.json").is_file()
     if recall and info["annotator"] not in PERSON_ANNOTATORS:

@@ -450,9 +450,11 @@ def prepare_run(
     progress: bool = True,
     stores_from: str | Path | None = None,
     pool_split: str | None = None,
+    no_full: bool = False,
 ) -> tuple[ActiveConfig, dict[str, Path], dict[str, Any]]:
     """Create or resume RUN: stores, resolved config, run.json. An existing run must have the same data,
-    setting and config (strategies and repeats may grow); it keeps its annotator and pool split.
+    setting and config (strategies and repeats may grow); it keeps its annotator and pool split, and a run
+    made without the fully trained reference (``no_full``, recorded as ``"no_full"``) stays without it.
     pool_split: a person labels the second setting's pool drawn from this split's unlabelled frames
     (`active.stores.build_stores`)."""
     from active.annotators import PERSON_ANNOTATORS
@@ -470,6 +472,7 @@ def prepare_run(
         if pool_split not in (None, old.get("pool_split")):
             raise ValueError(f"{rj}: this run's pool is split {old.get('pool_split')!r}, not {pool_split!r}")
         pool_split = old.get("pool_split")
+        no_full = bool(old.get("no_full", False))
         if old["setting"] != setting:
             raise ValueError(f"{rj}: this run is setting {old['setting']!r}, not {setting!r}")
         # before the stores: a forgotten --set must not read as stores built for another run
@@ -529,6 +532,7 @@ def prepare_run(
         "stores_from": None if stores_from is None else str(Path(stores_from).resolve()),
         "pool_size": len(pool),
         "class_names": list(pool.class_names),
+        "no_full": bool(no_full),
     }
     write_json(rj, info)
     return cfg, stores, info

@@ -67,6 +67,24 @@ def test_grid_runs_and_resumes(tmp_path, tiny_stores, capsys):
             assert [x["finished_at"] + x["checkpoint_sha"] for x in led.steps()][:3] == v
 
 
+def test_a_run_without_the_reference_stays_without_it(tmp_path, tiny_stores):
+    # a Baseline run on for more steps (`--no-full`, then resumed with only --set loop.steps) must not
+    # train the reference it was made without; naming the cell still does
+    root = tiny_stores["pool"].parent
+    run = tmp_path / "run"
+    argv = ["active", str(run), "--stores", str(root), "--setting", "perfect", "--profile", "smoke",
+            "--strategies", "random", "--repeats", "1", "--workers", "1", "--quiet", *TINY]  # fmt: skip
+    assert main([*argv, "--no-full"]) == 0
+    assert json.loads((run / "run.json").read_text())["no_full"] is True
+    assert main(["active", str(run), "--workers", "1", "--quiet", *TINY, "--set", "loop.steps=3"]) == 0
+    with Ledger(ledger_path(run, "random", 0)) as led:
+        assert led.finished_steps() == [0, 1, 2, 3]
+    assert not (run / "full" / "metrics.json").exists()
+    assert json.loads((run / "run.json").read_text())["no_full"] is True
+    assert main(["active", str(run), "--workers", "1", "--quiet", "--cells", "full"]) == 0
+    assert (run / "full" / "metrics.json").is_file()
+
+
 def test_threads_reach_the_workers(tmp_path, tiny_stores):
     import torch
 
