@@ -179,8 +179,7 @@ def _grid(args: argparse.Namespace) -> int:
         )
         return 0
     workers = args.workers if args.workers is not None else cfg.workers
-    # a run made with --no-full stays without the reference on a resume (`--cells full` still trains it)
-    full = cfg.loop.full_reference and not args.no_full and not info.get("no_full", False)
+    full = cfg.loop.full_reference and not args.no_full
     cells = parse_cells(args.cells, info["strategies"], info["repeats"]) if args.cells else None
     results = run_grid(
         run_dir,
@@ -211,6 +210,8 @@ def _prepare(args: argparse.Namespace, run_dir: Path) -> tuple:
     overrides = list(args.overrides)
     if args.warm_start:
         overrides.append("loop.warm_start=true")
+    if args.no_full:  # recorded in the run's config, so that its resumes keep it (`prepare_run`)
+        overrides.append("loop.full_reference=false")
     rj = run_dir / "run.json"
     old = json.loads(rj.read_text()) if rj.is_file() else {}
     # resuming: the run's own profile, strategies and repeats unless named; a new run: quick, the paper's
@@ -236,7 +237,6 @@ def _prepare(args: argparse.Namespace, run_dir: Path) -> tuple:
         progress=not args.quiet,
         stores_from=args.stores,
         pool_split=args.pool_split,
-        no_full=args.no_full,
     )
     recall = info["setting"] == "pretrained" and info.get("data") and not (run_dir / "recall.json").is_file()
     if recall and info["annotator"] not in PERSON_ANNOTATORS:

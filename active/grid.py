@@ -23,6 +23,7 @@ the workers and shows exactly what a resumed run would find.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -450,11 +451,10 @@ def prepare_run(
     progress: bool = True,
     stores_from: str | Path | None = None,
     pool_split: str | None = None,
-    no_full: bool = False,
 ) -> tuple[ActiveConfig, dict[str, Path], dict[str, Any]]:
     """Create or resume RUN: stores, resolved config, run.json. An existing run must have the same data,
     setting and config (strategies and repeats may grow); it keeps its annotator and pool split, and a run
-    made without the fully trained reference (``no_full``, recorded as ``"no_full"``) stays without it.
+    made without the fully trained reference (``loop.full_reference`` false) stays without it.
     pool_split: a person labels the second setting's pool drawn from this split's unlabelled frames
     (`active.stores.build_stores`)."""
     from active.annotators import PERSON_ANNOTATORS
@@ -472,7 +472,6 @@ def prepare_run(
         if pool_split not in (None, old.get("pool_split")):
             raise ValueError(f"{rj}: this run's pool is split {old.get('pool_split')!r}, not {pool_split!r}")
         pool_split = old.get("pool_split")
-        no_full = bool(old.get("no_full", False))
         if old["setting"] != setting:
             raise ValueError(f"{rj}: this run is setting {old['setting']!r}, not {setting!r}")
         # before the stores: a forgotten --set must not read as stores built for another run
@@ -514,6 +513,9 @@ def prepare_run(
         )
     pool = open_store(stores["pool"])
     cfg = consistent(cfg, num_classes=len(pool.class_names), setting=setting)
+    if old is not None and not old["config"]["loop"].get("full_reference", True):
+        # resumable, but a resume must not train the reference the run was made without
+        cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, full_reference=False))
     cfg_dict = json_types(to_dict(cfg))
     if old is not None:
         strategies = list(dict.fromkeys([*old["strategies"], *strategies]))
@@ -532,7 +534,6 @@ def prepare_run(
         "stores_from": None if stores_from is None else str(Path(stores_from).resolve()),
         "pool_size": len(pool),
         "class_names": list(pool.class_names),
-        "no_full": bool(no_full),
     }
     write_json(rj, info)
     return cfg, stores, info

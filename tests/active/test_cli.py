@@ -75,12 +75,12 @@ def test_a_run_without_the_reference_stays_without_it(tmp_path, tiny_stores):
     argv = ["active", str(run), "--stores", str(root), "--setting", "perfect", "--profile", "smoke",
             "--strategies", "random", "--repeats", "1", "--workers", "1", "--quiet", *TINY]  # fmt: skip
     assert main([*argv, "--no-full"]) == 0
-    assert json.loads((run / "run.json").read_text())["no_full"] is True
+    assert json.loads((run / "run.json").read_text())["config"]["loop"]["full_reference"] is False
     assert main(["active", str(run), "--workers", "1", "--quiet", *TINY, "--set", "loop.steps=3"]) == 0
     with Ledger(ledger_path(run, "random", 0)) as led:
         assert led.finished_steps() == [0, 1, 2, 3]
     assert not (run / "full" / "metrics.json").exists()
-    assert json.loads((run / "run.json").read_text())["no_full"] is True
+    assert json.loads((run / "run.json").read_text())["config"]["loop"]["full_reference"] is False
     assert main(["active", str(run), "--workers", "1", "--quiet", "--cells", "full"]) == 0
     assert (run / "full" / "metrics.json").is_file()
 
