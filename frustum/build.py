@@ -29,8 +29,9 @@ import numpy as np
 
 from frustum.config import ExtractConfig
 from frustum.extract import extract_frame
-from frustum.store import TABLE_DTYPE, UNKNOWN_LABEL, empty_table, gather_points
+from frustum.store import TABLE_DTYPE, UNKNOWN_LABEL, empty_geometry, empty_table, gather_points
 from kitti import BACKGROUND, KITTI_TYPES, PAPER_CLASSES, Boxes2D, Frame
+from kitti.boxes3d import box_centres_uv, frustum_angle
 from proposals.matching import KIND_NAMES, assign_labels
 
 PRETRAINED_CLASSES: tuple[str, ...] = ("Small Vehicle", "Human", BACKGROUND)
@@ -52,7 +53,8 @@ class FrameSamples:
     rows for Background); labels: (k,) int64; table: (k,) TABLE_DTYPE; counts: counters of this frame;
     gt_dims: (m,4) w, l, h, d of every labelled object in front of the camera (for the "max" rule);
     points (M,4) float32 and point_offsets (k+1,) int64: the samples' frustum points (velodyne frame,
-    `frustum.store`), None unless asked for."""
+    `frustum.store`), None unless asked for; geometry (k,) `frustum.store.GEOMETRY_DTYPE`: each sample's
+    labelled 3D box and frustum frame."""
 
     maps: np.ndarray
     raw: np.ndarray
@@ -62,6 +64,25 @@ class FrameSamples:
     gt_dims: np.ndarray
     points: np.ndarray | None = None
     point_offsets: np.ndarray | None = None
+    geometry: np.ndarray | None = None
+
+
+def sample_geometry(frame: Frame, clipped: np.ndarray, gt_index: np.ndarray) -> np.ndarray:
+    """(k,) `GEOMETRY_DTYPE` rows of k samples of `frame`: clipped (k,4) proposal boxes (image_2 pixels) and
+    gt_index (k,) rows of the matched objects in `frame.labels` (-1: none, the box stays NaN)."""
+    g = empty_geometry(len(clipped))
+    if not len(clipped):
+        return g
+    g["frustum_angle"] = frustum_angle(frame.calib, box_centres_uv(clipped))
+    g["rect_from_velo"] = frame.calib.T_rect_from_velo[:3]
+    has = np.asarray(gt_index) >= 0
+    if has.any() and frame.labels is not None:
+        lab = frame.labels
+        j = np.asarray(gt_index)[has]
+        g["center"][has] = lab.centers_rect[j]
+        g["hwl"][has] = lab.hwl[j]
+        g["rotation_y"][has] = lab.rotation_y[j]
+    return g
 
 
 def object_dims(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -174,6 +195,7 @@ def frame_samples(
         table=table,
         counts=counts,
         gt_dims=dims[front],
+        geometry=sample_geometry(frame, clipped[idx], np.where(is_obj, gt, -1)),
         **_kept_points(info, idx),
     )
 
@@ -219,6 +241,7 @@ def _unlabelled_samples(
         table=table,
         counts=counts,
         gt_dims=np.zeros((0, 4)),
+        geometry=sample_geometry(frame, clipped[idx], np.full(len(idx), -1)),
         **_kept_points(info, idx),
     )
 
@@ -255,5 +278,6 @@ __all__ = [
     "max_normalisers",
     "normalise_targets",
     "object_dims",
+    "sample_geometry",
     "summarise_counts",
 ]

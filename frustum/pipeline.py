@@ -110,7 +110,7 @@ def extract_store(
         cfg = dataclasses.replace(cfg, frustum=dataclasses.replace(cfg.frustum, depth_max=depth_max))
     class_names, background = class_setup(cfg.setting, cfg.taxonomy)
     counts: Counter = Counter()
-    raws, labels, tables, dims = [], [], [], []
+    raws, labels, tables, dims, geoms = [], [], [], [], []
     t0 = time.perf_counter()
     with StoreWriter(out, cfg.frustum.size, overwrite=overwrite) as writer:
         args = (str(data), proposals_spec, cfg, role, keep_points)
@@ -132,6 +132,7 @@ def extract_store(
                 raws.append(fs.raw)
                 labels.append(fs.labels)
                 tables.append(fs.table)
+                geoms.append(fs.geometry)
                 dims.append(fs.gt_dims)
                 counts.update(fs.counts)
                 bar.update(1)
@@ -174,9 +175,10 @@ def extract_store(
             "unlabelled": role == "unlabelled",
             "points": keep_points,
         }
-        from frustum.store import TABLE_DTYPE
+        from frustum.store import TABLE_DTYPE, empty_geometry
 
         table = np.concatenate(tables) if tables else np.zeros(0, dtype=TABLE_DTYPE)
         lab = np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64)
-        writer.close(normalise_targets(raw, norm), lab, table, meta)
+        geometry = np.concatenate(geoms) if geoms else empty_geometry(0)
+        writer.close(normalise_targets(raw, norm), lab, table, meta, geometry=geometry)
     return meta

@@ -13,6 +13,9 @@ Layout (docs/contracts.md, section frustum/):
   another (velodyne frame x, y, z metres + reflectance), and ``point_offsets.npy`` (N+1,) int64: sample i's
   points are rows ``point_offsets[i]:point_offsets[i+1]`` (`SampleStore.frustum_points`). A person needs
   them to label a sample; the grid does not, so stores are built without them unless asked.
+- ``geometry.npy`` (N,) `GEOMETRY_DTYPE`: each sample's labelled 3D box (rectified camera frame) and its
+  frustum frame (the ray's yaw, the velodyne -> rectified transform): the box stage's targets. Stores of
+  earlier versions lack it and still open (``SampleStore.geometry`` None).
 
 Labels of an unlabelled pool (``meta["unlabelled"]`` true: frames without label_2, labelled later by a
 person) are `UNKNOWN_LABEL` (-1), their targets 0.
@@ -65,6 +68,21 @@ the object's 3D centroid, NaN for Background."""
 
 FILES = ("maps.npy", "targets.npy", "labels.npy", "table.npy", "meta.json")
 POINT_FILES = ("points.npy", "point_offsets.npy")
+GEOMETRY_FILE = "geometry.npy"
+GEOMETRY_DTYPE = np.dtype(
+    [
+        ("center", "f8", (3,)),
+        ("hwl", "f8", (3,)),
+        ("rotation_y", "f8"),
+        ("frustum_angle", "f8"),
+        ("rect_from_velo", "f8", (3, 4)),
+    ]
+)
+"""One row a sample (``geometry.npy``, optional: stores of earlier versions lack it). center (3,) the matched
+object's 3D centroid, hwl (3,) its height, width, length (metres) and rotation_y (radians), all in the
+rectified camera frame (NaN for Background and unknown samples); frustum_angle: the yaw (radians) of the
+ray through the proposal box's centre (`kitti.boxes3d.frustum_angle`); rect_from_velo (3,4): the frame's
+velodyne -> rectified-camera transform, so that a sample's velodyne points can be taken to either frame."""
 UNKNOWN_LABEL = -1
 """The label of a sample of an unlabelled pool before a person answers it."""
 _HEADER_BYTES = 128  # fixed .npy header length of the streamed maps and points files (rewritten at the end)
@@ -85,6 +103,7 @@ class SampleStore:
     path: Path | None = None
     points: np.ndarray | None = None
     point_offsets: np.ndarray | None = None
+    geometry: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.labels.shape[0])
@@ -144,6 +163,7 @@ class SampleStore:
             path=None,
             points=points,
             point_offsets=offsets,
+            geometry=None if self.geometry is None else self.geometry[idx],
         )
 
 
@@ -196,6 +216,11 @@ def concat_stores(stores: Sequence[SampleStore]) -> SampleStore:
         path=None,
         points=points,
         point_offsets=offsets,
+        geometry=(
+            np.concatenate([st.geometry for st in stores])
+            if all(st.geometry is not None for st in stores)
+            else None
+        ),
     )
 
 
@@ -210,19 +235,27 @@ def open_store(path: str | Path) -> SampleStore:
         if not (path / name).is_file():
             raise FileNotFoundError(f"{path}: not a complete sample store ({name} is missing)")
     try:
-        meta = json.loads((path / "meta.json").read_text())
-    except json.JSONDecodeError as e:
+        meta = json.loads((path / "meta.json").read_bytes().decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise ValueError(f"{path / 'meta.json'}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path / 'meta.json'}: must be a JSON object, got {type(meta).__name__}")
     for key in ("class_names", "normalisers", "size"):
         if key not in meta:
             raise ValueError(f"{path / 'meta.json'}: key {key!r} is missing")
-    try:
-        maps = np.load(path / "maps.npy", mmap_mode="r")
-        targets = np.load(path / "targets.npy")
-        labels = np.load(path / "labels.npy")
-        table = np.load(path / "table.npy")
-    except ValueError as e:
-        raise ValueError(f"{path}: an array file is damaged ({e})") from None
+    size, names = meta["size"], meta["class_names"]
+    if isinstance(size, bool) or not isinstance(size, int) or not 0 < size <= 4096:
+        raise ValueError(f"{path / 'meta.json'}: key 'size' must be a map size in pixels, got {size!r}")
+    if not isinstance(names, list) or not all(isinstance(c, str) for c in names):
+        raise ValueError(f"{path / 'meta.json'}: key 'class_names' must be a list of names")
+    if not isinstance(meta["normalisers"], dict):
+        raise ValueError(f"{path / 'meta.json'}: key 'normalisers' must be a mapping")
+    maps = _load_array(path, "maps.npy", mmap_mode="r")
+    targets = _load_array(path, "targets.npy")
+    labels = _load_array(path, "labels.npy")
+    table = _load_array(path, "table.npy")
+    if table.dtype != TABLE_DTYPE or not np.issubdtype(labels.dtype, np.integer) or labels.ndim != 1:
+        raise ValueError(f"{path}: table.npy / labels.npy of the wrong type ({table.dtype}, {labels.dtype})")
     n = len(labels)
     S = int(meta["size"])
     checks = [
@@ -241,11 +274,10 @@ def open_store(path: str | Path) -> SampleStore:
     if len(have) == 1:
         raise ValueError(f"{path}: {have[0]} without {({*POINT_FILES} - {*have}).pop()}")
     if have:
-        try:
-            points = np.load(path / "points.npy", mmap_mode="r")
-            offsets = np.load(path / "point_offsets.npy")
-        except ValueError as e:
-            raise ValueError(f"{path}: a points file is damaged ({e})") from None
+        points = _load_array(path, "points.npy", mmap_mode="r")
+        offsets = _load_array(path, "point_offsets.npy")
+        if not np.issubdtype(offsets.dtype, np.integer):
+            raise ValueError(f"{path / 'point_offsets.npy'}: offsets must be integers, not {offsets.dtype}")
         if points.ndim != 2 or points.shape[1] != 4 or offsets.shape != (n + 1,):
             raise ValueError(
                 f"{path}: points.npy {points.shape} / point_offsets.npy {offsets.shape}, expected (M,4) / "
@@ -253,6 +285,17 @@ def open_store(path: str | Path) -> SampleStore:
             )
         if offsets[0] != 0 or offsets[-1] != len(points) or np.any(np.diff(offsets) < 0):
             raise ValueError(f"{path / 'point_offsets.npy'}: offsets must rise from 0 to {len(points)}")
+    geometry = None
+    if (path / GEOMETRY_FILE).is_file():
+        try:
+            geometry = np.load(path / GEOMETRY_FILE)
+        except ValueError as e:
+            raise ValueError(f"{path / GEOMETRY_FILE}: damaged ({e})") from None
+        if geometry.dtype != GEOMETRY_DTYPE or geometry.shape != (n,):
+            raise ValueError(
+                f"{path / GEOMETRY_FILE}: {geometry.dtype} {geometry.shape}, expected {n} rows of "
+                f"{GEOMETRY_DTYPE}"
+            )
     return SampleStore(
         maps=maps,
         targets=targets,
@@ -262,7 +305,16 @@ def open_store(path: str | Path) -> SampleStore:
         path=path,
         points=points,
         point_offsets=offsets,
+        geometry=geometry,
     )
+
+
+def _load_array(path: Path, name: str, **kw: Any) -> np.ndarray:
+    """One array file of a store; a damaged one is a ValueError naming it."""
+    try:
+        return np.load(path / name, allow_pickle=False, **kw)
+    except (ValueError, OSError, EOFError) as e:
+        raise ValueError(f"{path / name}: damaged array file ({e})") from None
 
 
 def _bad_label_ids(labels: np.ndarray, meta: dict[str, Any]) -> str:
@@ -374,8 +426,16 @@ class StoreWriter:
         self._points.write(np.ascontiguousarray(points).tobytes())
         self._point_counts.append(np.diff(offsets))
 
-    def close(self, targets: np.ndarray, labels: np.ndarray, table: np.ndarray, meta: dict[str, Any]) -> Path:
-        """Write the remaining files and publish the store; returns its path."""
+    def close(
+        self,
+        targets: np.ndarray,
+        labels: np.ndarray,
+        table: np.ndarray,
+        meta: dict[str, Any],
+        geometry: np.ndarray | None = None,
+    ) -> Path:
+        """Write the remaining files (`geometry`: (N,) `GEOMETRY_DTYPE`, optional) and publish the store;
+        returns its path."""
         targets = np.asarray(targets, dtype=np.float32).reshape(-1, 4)
         labels = np.asarray(labels, dtype=np.int64).reshape(-1)
         table = np.asarray(table)
@@ -398,7 +458,13 @@ class StoreWriter:
             _finish_npy(self._points, np.dtype("<f4"), (int(offsets[-1]), 4))
             np.save(self.tmp / "point_offsets.npy", offsets, allow_pickle=False)
             _fsync(self.tmp / "point_offsets.npy")
-        for name, arr in (("targets.npy", targets), ("labels.npy", labels), ("table.npy", table)):
+        arrays = [("targets.npy", targets), ("labels.npy", labels), ("table.npy", table)]
+        if geometry is not None:
+            geometry = np.asarray(geometry)
+            if geometry.dtype != GEOMETRY_DTYPE or geometry.shape != (self.n,):
+                raise ValueError(f"StoreWriter: geometry {geometry.dtype} {geometry.shape} for {self.n} maps")
+            arrays.append((GEOMETRY_FILE, geometry))
+        for name, arr in arrays:
             np.save(self.tmp / name, arr, allow_pickle=False)
             _fsync(self.tmp / name)
         # meta.json last: a folder without it is never a store.
@@ -443,9 +509,11 @@ def write_store(
     overwrite: bool = False,
     points: np.ndarray | None = None,
     point_offsets: np.ndarray | None = None,
+    geometry: np.ndarray | None = None,
 ) -> Path:
     """Write a whole store atomically (temporary folder + rename). maps (N,2,S,S); points (M,4) and
-    point_offsets (N+1,), both or neither: the frustum points; see module doc."""
+    point_offsets (N+1,), both or neither: the frustum points; geometry (N,) `GEOMETRY_DTYPE`; see module
+    doc."""
     maps = np.asarray(maps)
     if maps.ndim != 4 or maps.shape[1] != 2 or maps.shape[2] != maps.shape[3]:
         raise ValueError(f"write_store: maps must be (N,2,S,S), got {maps.shape}")
@@ -456,7 +524,15 @@ def write_store(
             w.append_maps(maps[start : start + 4096])
         if points is not None:
             w.append_points(points, point_offsets)
-        return w.close(targets, labels, table, meta)
+        return w.close(targets, labels, table, meta, geometry=geometry)
+
+
+def empty_geometry(n: int = 0) -> np.ndarray:
+    """(n,) geometry rows with no object (NaN box) and a NaN frustum."""
+    g = np.zeros(n, dtype=GEOMETRY_DTYPE)
+    for name in ("center", "hwl", "rotation_y", "frustum_angle", "rect_from_velo"):
+        g[name] = np.nan
+    return g
 
 
 def empty_table(n: int = 0) -> np.ndarray:
