@@ -1,0 +1,183 @@
+"""The box stage: frames, targets and recovery of a known box on hand-made frustums."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from detector.box_stage import BoxStage, Frustums, box_spread, load_box_stage, predict_box3d, save_box_stage
+from detector.box_train import BoxData, BoxTrainConfig, train_box_stage
+from detector.boxnet import (
+    BoxNet,
+    BoxNetConfig,
+    box_corners,
+    decode_heading,
+    frustum_inputs,
+    frustum_targets,
+    heading_bin,
+    to_rect,
+)
+from frustum.store import GEOMETRY_DTYPE, SampleStore, empty_table
+from kitti.boxes3d import Boxes3D, rotate_y
+from kitti.labels import box3d_corners
+
+# velodyne -> rectified: x_rect = -y_velo, y_rect = -z_velo, z_rect = x_velo (no offsets: easy to read)
+T = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
+
+
+def _velo(rect: np.ndarray) -> np.ndarray:
+    return np.stack([rect[:, 2], -rect[:, 0], -rect[:, 1]], axis=1)
+
+
+def _car_frustum(rng, centre, yaw, hwl=(1.5, 1.6, 3.9), clutter=60, surface=300):
+    """Points on the two faces of a box the sensor sees (an L in bird's-eye view, 2 % inside the box, as a
+    surface inside its label), plus ground and a wall behind it, in the velodyne frame; and its Boxes3D
+    (rectified frame)."""
+    box = Boxes3D.from_centers(np.array([centre]), np.array([hwl]), np.array([yaw]))
+    h, w, l = (0.98 * v for v in hwl)
+    u = rng.uniform(-0.5, 0.5, size=(surface, 2))
+    face = rng.integers(0, 2, surface)
+    local = np.where(
+        face[:, None] == 0,
+        np.stack([u[:, 0] * l, u[:, 1] * h, np.full(surface, -w / 2)], 1),  # the side facing the camera
+        np.stack([np.full(surface, -l / 2), u[:, 1] * h, u[:, 0] * w], 1),  # the rear
+    )
+    rect = rotate_y(local, yaw) + box.centers[0]
+    ground = np.stack(
+        [rng.uniform(-4, 4, clutter) + centre[0], np.full(clutter, centre[1] + h / 2 + 0.05),
+         rng.uniform(-4, 4, clutter) + centre[2]], 1,
+    )  # fmt: skip
+    wall = np.stack(
+        [rng.uniform(-4, 4, clutter) + centre[0], rng.uniform(-1, 1, clutter) + centre[1],
+         np.full(clutter, centre[2] + 8.0)], 1,
+    )  # fmt: skip
+    pts = np.concatenate([rect, ground, wall])
+    velo = np.concatenate([_velo(pts), rng.uniform(0, 1, (len(pts), 1))], 1).astype(np.float32)
+    return velo, box
+
+
+def test_heading_bins_round_trip():
+    h = torch.tensor([-3.1, -1.0, 0.0, 0.3, 2.0, 3.1])
+    k, res = heading_bin(h, 12)
+    logits = torch.nn.functional.one_hot(k, 12).float()
+    residuals = res[:, None].expand(-1, 12)
+    np.testing.assert_allclose(decode_heading(logits, residuals).numpy(), h.numpy(), atol=1e-5)
+    assert (res.abs() <= 1.0 + 1e-6).all()
+
+
+def test_box_corners_match_kitti():
+    c = np.array([[1.0, 0.5, 12.0]])
+    hwl = np.array([[1.5, 1.6, 3.9]])
+    ry = np.array([0.6])
+    b = Boxes3D.from_centers(c, hwl, ry)
+    ours = box_corners(torch.tensor(c), torch.tensor(hwl), torch.tensor(ry)).numpy()
+    np.testing.assert_allclose(ours, box3d_corners(b.hwl, b.location, b.rotation_y), atol=1e-9)
+
+
+def test_frustum_targets_recover_the_box_and_its_points():
+    rng = np.random.default_rng(1)
+    velo, box = _car_frustum(rng, centre=(3.0, 0.9, 18.0), yaw=0.5)
+    theta = math.atan2(3.0, 18.0)
+    pts, rows = frustum_inputs([velo], T[None], np.array([theta]), 256)
+    seg, centre_f, heading_f = frustum_targets(pts, box.centers, box.hwl, box.rotation_y, np.array([theta]))
+    # the box's own surface points are inside, the clutter (ground 5 cm below, the wall 8 m behind) is not
+    inside = rows[0] < 300
+    assert seg[0][inside].all() and not seg[0][~inside].any()
+    # back to the rectified frame: the same centre and yaw
+    back = to_rect(centre_f, box.hwl, heading_f, np.array([theta]))
+    np.testing.assert_allclose(back.centers, box.centers, atol=1e-9)
+    np.testing.assert_allclose(back.rotation_y, box.rotation_y, atol=1e-9)
+    np.testing.assert_allclose(heading_f, [0.5 - theta], atol=1e-9)
+    assert abs(centre_f[0, 0]) < 0.2  # the box lies on the frustum's axis
+
+
+def _store(frustums: list[np.ndarray], boxes: list[Boxes3D], thetas: list[float]) -> SampleStore:
+    n = len(frustums)
+    g = np.zeros(n, dtype=GEOMETRY_DTYPE)
+    for i, (b, t) in enumerate(zip(boxes, thetas)):
+        g[i] = (b.centers[0], b.hwl[0], b.rotation_y[0], t, T)
+    offsets = np.concatenate([[0], np.cumsum([len(f) for f in frustums])]).astype(np.int64)
+    meta = {"class_names": ["Small Vehicle", "Human"], "background": None, "size": 8, "normalisers": {}}
+    return SampleStore(
+        maps=np.zeros((n, 2, 8, 8), np.float16),
+        targets=np.zeros((n, 4), np.float32),
+        labels=np.zeros(n, np.int64),
+        table=empty_table(n),
+        meta=meta,
+        points=np.concatenate(frustums),
+        point_offsets=offsets,
+        geometry=g,
+    )
+
+
+def _objects(rng, n):
+    fr, bx, th = [], [], []
+    for _ in range(n):
+        x, z, yaw = rng.uniform(-4, 4), rng.uniform(8, 30), rng.uniform(-math.pi, math.pi)
+        velo, box = _car_frustum(rng, (x, 0.9, z), yaw)
+        fr.append(velo)
+        bx.append(box)
+        th.append(math.atan2(x, z))
+    return _store(fr, bx, th), bx
+
+
+def test_a_trained_box_stage_recovers_hand_made_boxes(tmp_path):
+    """Hand-made cars (two visible faces, ground and a wall as clutter): after a short training the box
+    stage's centres are within 0.5 m of the truth in median, less than half the error of the frustum's
+    point median (the centre lies behind the visible faces); the saved stage predicts the same boxes.
+    (The heading needs more training than a unit test affords; its conventions are checked exactly
+    above.)"""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    train, _ = _objects(rng, 300)
+    test, boxes = _objects(rng, 40)
+    data = BoxData.from_stores([train])
+    val = BoxData.from_stores([test])
+    net, history = train_box_stage(
+        data, val, BoxNetConfig(num_classes=2, points=64), BoxTrainConfig(epochs=8, batch_size=32),
+        progress=False, log=lambda *_: None,
+    )  # fmt: skip
+    stage = BoxStage(net, ("Small Vehicle", "Human"))
+    fr = Frustums.from_store(test)
+    out = predict_box3d(stage, fr, ["Small Vehicle", "Human"], np.zeros(len(test), np.int64))["box3d"]
+    truth = np.concatenate([b.centers for b in boxes])
+    err = np.linalg.norm(out[:, :3] - truth, axis=1)
+    centroid = np.array([np.median((p[:, :3].astype(np.float64) @ T[:, :3].T), axis=0) for p in fr.points])
+    assert np.median(err) < 0.5, history["epochs"][-1]
+    assert np.median(err) < 0.5 * np.median(np.linalg.norm(centroid - truth, axis=1))
+    save_box_stage(tmp_path / "box.pt", stage)
+    again = load_box_stage(tmp_path / "box.pt")
+    out2 = predict_box3d(again, fr, ["Small Vehicle", "Human"], np.zeros(len(test), np.int64))["box3d"]
+    np.testing.assert_allclose(out2, out)
+
+
+def test_classes_map_by_name_and_background_gets_no_box():
+    net = BoxNet(BoxNetConfig(num_classes=2, points=16))
+    stage = BoxStage(net, ("Small Vehicle", "Human"))
+    assert stage.class_index(["Car", "Pedestrian", "Background", "Tram"]).tolist() == [0, 1, -1, -1]
+    rng = np.random.default_rng(0)
+    velo, _ = _car_frustum(rng, (0.0, 0.9, 10.0), 0.0)
+    fr = Frustums([velo, velo[:0]], np.stack([T, T]), np.zeros(2))
+    res = predict_box3d(stage, fr, ["Small Vehicle", "Background"], np.array([0, 1]), mc_samples=4, seed=3)
+    assert np.isfinite(res["box3d"][0]).all() and np.isnan(res["box3d"][1]).all()
+    assert res["mc_box3d"].shape == (2, 7, 4)
+    again = predict_box3d(stage, fr, ["Small Vehicle", "Background"], np.array([0, 1]), mc_samples=4, seed=3)
+    np.testing.assert_array_equal(again["mc_box3d"], res["mc_box3d"])
+
+
+def test_box_spread_of_known_samples():
+    # two samples that disagree on the centre by 2 m in x and on the heading by 0.2 rad
+    s = np.zeros((1, 7, 2))
+    s[0, 0] = [-1.0, 1.0]
+    s[0, 3:6] = 1.0
+    s[0, 6] = [0.1, -0.1]
+    sp = box_spread(s)
+    assert sp["centre_std_m"][0] == pytest.approx(1.0)
+    assert sp["size_std_m"][0] == pytest.approx(0.0)
+    assert sp["heading_std_rad"][0] == pytest.approx(0.1, rel=0.02)
+    # a flip by pi is no spread at all for an overlap
+    s[0, 6] = [0.0, math.pi]
+    assert box_spread(s)["heading_std_rad"][0] == pytest.approx(0.0, abs=1e-6)
