@@ -34,9 +34,11 @@ test: setup
 test-slow: setup
 	$(BIN)/python -m pytest -m slow
 
+# the type check: mypy on the packages and with the settings of pyproject.toml's [tool.mypy]
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/python -m mypy
 
 format: setup
 	$(BIN)/ruff check --fix .

@@ -12,22 +12,25 @@ import types
 import typing
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from core.resources import package_file
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 T = TypeVar("T")
 
 
 def _convert(tp: Any, value: Any, where: str) -> Any:
     origin = typing.get_origin(tp)
-    if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp) and isinstance(value, dict):
         return from_dict(tp, value, where)
     if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
         if value is None:
             return None
-        return _convert(args[0], value, where) if len(args) == 1 else value
+        return _convert(members[0], value, where) if len(members) == 1 else value
     if origin is tuple:
         args = typing.get_args(tp)
         inner = args[0] if args else Any
@@ -54,7 +57,7 @@ def from_dict(cls: type[T], data: dict[str, Any], where: str = "config") -> T:
     return cls(**kwargs)
 
 
-def to_dict(obj: Any) -> dict[str, Any]:
+def to_dict(obj: DataclassInstance) -> dict[str, Any]:
     return dataclasses.asdict(obj)
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 
-def json_default(o: Any) -> Any:
+def json_default(o: object) -> object:
     """``json.dumps(default=...)``: numpy scalars -> Python numbers, arrays -> lists, paths -> strings."""
     import numpy as np
 
@@ -74,7 +74,7 @@ def atomic_path(path: str | Path, tmp_dir: str | Path | None = None, fsync: bool
             tmp.unlink()
 
 
-def write_atomic(path: str | Path, write: Callable[[Path], Any], **kw: Any) -> None:
+def write_atomic(path: str | Path, write: Callable[[Path], object], **kw: Any) -> None:
     """Atomically write `path` with ``write(tmp_path)`` (any writer that takes a path); keywords as for
     `atomic_path`."""
     with atomic_path(path, **kw) as tmp:

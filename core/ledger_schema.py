@@ -71,7 +71,7 @@ EXECUTION_KEYS: tuple[str, ...] = ("workers", "num_cpus", "num_gpus")
 
 # Config keys added after runs had been recorded, with the value those runs behaved as (each equals the
 # dataclass default; a test checks). A recorded config without one of them counts as having that value.
-ADDED_KEYS: dict[tuple[str, str], Any] = {
+ADDED_KEYS: dict[tuple[str, str], float | str] = {
     ("data", "pretrained_min_score"): 0.0,
     ("train", "distance_loss"): "mse",
     ("train", "distance_ref"): 0.25,

@@ -14,7 +14,7 @@ import os
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
-from typing import Any
+from multiprocessing.context import BaseContext
 
 from core.allocator import keep_freed_memory
 
@@ -61,7 +61,7 @@ def _start_worker(parent_pid: int) -> None:
     exit_with_parent(parent_pid)
 
 
-def process_pool(max_workers: int, mp_context: Any) -> ProcessPoolExecutor:
+def process_pool(max_workers: int, mp_context: BaseContext | None) -> ProcessPoolExecutor:
     """A `ProcessPoolExecutor` whose workers run `exit_with_parent` for the calling process and keep freed
     memory (`core.allocator.keep_freed_memory`)."""
     return ProcessPoolExecutor(
