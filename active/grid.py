@@ -45,10 +45,7 @@ from active.stores import STORE_NAMES, build_stores
 from core.io import json_types, write_json
 from core.ledger_schema import RESUMABLE_LOOP_KEYS, comparable_config
 from core.registry import Registry
-
-
-def _cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+from core.workers import usable_cores
 
 
 def worker_threads(workers: int, threads: int = 0, cores: int | None = None) -> int:
@@ -59,7 +56,7 @@ def worker_threads(workers: int, threads: int = 0, cores: int | None = None) -> 
         raise ValueError(f"threads must be >= 0 (0 = cores // workers), got {threads}")
     if threads > 0:
         return threads
-    return max(1, (_cores() if cores is None else cores) // max(1, workers))
+    return max(1, (usable_cores() if cores is None else cores) // max(1, workers))
 
 
 def _changed_keys(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:

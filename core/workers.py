@@ -6,6 +6,7 @@ its task as an orphan: it keeps the cores busy, and a resumed run would have two
 same ledger. `exit_with_parent` is a pool *initializer*: a daemon thread in the worker polls its parent
 and ends the worker at once when the parent is gone. Exiting mid-step is safe for the same reason
 ``kill -9`` is: every ledger write is one SQLite transaction (the active tests kill a run and resume).
+`usable_cores` is what such pools share out.
 """
 
 from __future__ import annotations
@@ -19,6 +20,11 @@ from multiprocessing.context import BaseContext
 from core.allocator import keep_freed_memory
 
 POLL_SECONDS = 1.0
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the system has one, else all)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def _alive(pid: int) -> bool:
