@@ -22,6 +22,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import io
+from core.io import refuse_links_below, write_text
+
 
 ANSWER_COLUMNS = ("sample", "class", "w", "l", "h", "d", "kitti_label")
 
@@ -165,7 +168,7 @@ def _kitti_sample_files(out: Path, s: int, fid: str, pool: Any, ds: Any, has_poi
         shutil.copyfile(ds.path("image_2", fid), out / "image_2" / f"{s}.png")
         files["image"] = f"image_2/{s}.png"
     line = label_template(pool, s, calib)
-    (out / "label_2" / f"{s}.txt").write_text(line + "\n")
+    write_text(out / "label_2" / f"{s}.txt", line + "\n", within=out)
     files["template"] = line
     return files
 
@@ -240,10 +243,11 @@ def export_batch(
                 **kitti_files,
             }
         )
-    with open(out / "manifest.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["sample"])
-        w.writeheader()
-        w.writerows(rows)
+    f = io.StringIO(newline="")
+    w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["sample"])
+    w.writeheader()
+    w.writerows(rows)
+    write_text(out / "manifest.csv", f.getvalue(), within=out)
     manifest = {
         "step": int(step),
         "class_names": list(class_names),
@@ -255,17 +259,20 @@ def export_batch(
         ),
         "samples": rows,
     }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
-    with open(out / "answers.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(ANSWER_COLUMNS)
-        for r in rows:
-            w.writerow([r["sample"], "", "", "", "", "", ""])
+    write_text(out / "manifest.json", json.dumps(manifest, indent=1), within=out)
+    f = io.StringIO(newline="")
+    w2 = csv.writer(f)
+    w2.writerow(ANSWER_COLUMNS)
+    for r in rows:
+        w2.writerow([r["sample"], "", "", "", "", "", ""])
+    write_text(out / "answers.csv", f.getvalue(), within=out)  # last: the batch is complete once it is there
     return out / "manifest.json"
 
 
 BACKGROUND_ANSWER = "Background"
 """The KITTI type a person gives for "no object here, or the box is wrong": the run's Background class.
+    if out.is_dir():
+        refuse_links_below(out)  # a link planted in an earlier export is never written through
 DontCare means the same (`BACKGROUND_TYPES`); a run without a Background class refuses both."""
 
 BACKGROUND_TYPES: tuple[str, ...] = (BACKGROUND_ANSWER, "DontCare")
@@ -327,11 +334,14 @@ def answer_from_kitti(
     if not np.all(np.isfinite(vals)):
         raise ValueError("a field of the KITTI label line is not a finite number")
     h, w, l_ = vals[7:10]
-    d = None
+    d = centre = None
     if calib is not None:
         centre_rect = vals[10:13] - np.array([0.0, h / 2.0, 0.0])  # location: bottom centre, y down
-        d = float(np.linalg.norm(calib.rect_to_velo(centre_rect[None, :])[0][:3]))
-    return object_answer(int(sample), ktype, paper_class(ktype), (w, l_, h, d), pool, names, bg)
+        centre = calib.rect_to_velo(centre_rect[None, :])[0][:3]
+        d = float(np.linalg.norm(centre))
+    return object_answer(
+        int(sample), ktype, paper_class(ktype), (w, l_, h, d), pool, names, bg, centre, calib
+    )
 
 
 def object_answer(
@@ -344,8 +354,10 @@ def object_answer(
     background: int | None,
 ) -> Answers:
     """The checks of an object answer (`answer_from_kitti`): `what` (a KITTI type or paper class) sets
-    the plausible size range, `cls` is the paper class, sizes w, l, h, d metres (d None: unknown)."""
-    from kitti.classes import MAX_DISTANCE_M, implausible_size
+    the plausible size range, `cls` is the paper class, sizes w, l, h, d metres (d None: unknown);
+    centre_velo (3,) the box centre (velodyne frame, metres) and calib the frame's calibration, where
+    known. The box is checked against its sample by `active.plausibility.check_answer`."""
+    from active.plausibility import check_answer
 
     names = list(class_names)
     if any(v is None for v in sizes[:3]):
@@ -353,9 +365,7 @@ def object_answer(
     w, l_, h, d = sizes
     if any(v is not None and not (np.isfinite(v) and v > 0) for v in sizes):
         raise ValueError(f"sizes must be positive metres, got w l h d = {list(sizes)}")
-    why = implausible_size(what, l_, w, h)
-    if why:
-        raise ValueError(f"{what} box w l h = {w:g} {l_:g} {h:g}: {why}")
+    check_answer(what, sizes, pool, sample, centre_velo, calib)
     one = np.array([sample], dtype=np.int64)
     if cls not in names:
         if background is None:
@@ -363,8 +373,6 @@ def object_answer(
         return Answers(one, np.array([background], np.int64), np.zeros((1, 4), np.float32), np.zeros((1, 4)))
     if d is None:
         raise ValueError(f"{what} needs the distance d (a KITTI label line: the frame's calibration)")
-    if not (np.isfinite(d) and 0 < d <= MAX_DISTANCE_M):
-        raise ValueError(f"the box centre is {d:.1f} m from the LiDAR, outside (0, {MAX_DISTANCE_M:g}] m")
     sz = np.array([[w, l_, h, d]], dtype=np.float64)
     return Answers(one, np.array([names.index(cls)], np.int64), _normalised(sz, pool.normalisers), sz)
 
@@ -415,6 +423,8 @@ def read_answers(
     def calib_of(s: int) -> Any:
         if data_root is None or not Path(data_root).is_dir():
             raise ValueError("a KITTI label line needs the run's data folder (calibration) to give d")
+    centre_velo: np.ndarray | None = None,
+    calib: Any = None,
         from kitti import KittiDataset
 
         fid = str(pool.table[s]["frame_id"])
@@ -427,10 +437,9 @@ def read_answers(
     for where, row in lines:
         if not isinstance(row, dict):
             raise ValueError(f"{where}: expected a mapping with 'sample'")
-        try:
-            s = int(str(row.get("sample", "")).strip())
-        except ValueError:
-            raise ValueError(f"{where}: sample {row.get('sample')!r} is not an integer") from None
+        s = sample_id(row.get("sample", ""))
+        if s is None:
+            raise ValueError(f"{where}: sample {str(row.get('sample'))[:40]!r} is not an integer")
         if s not in want:
             raise ValueError(f"{where}: sample {s} is not in the pending batch")
         if s in got:
@@ -475,7 +484,7 @@ def _answer_rows(path: Path) -> list[tuple[str, Any]]:
     if path.is_dir():
         rows = []
         for f in sorted(path.glob("*.txt")):
-            body = [ln for ln in f.read_text().splitlines() if ln.strip()]
+            body = [ln for ln in _text(f).splitlines() if ln.strip()]
             if len(body) != 1:
                 raise ValueError(f"{f}: a sample's label file holds one line, this one {len(body)}")
             rows.append((f"{f}: line 1", {"sample": f.stem, "kitti_label": body[0]}))
@@ -486,15 +495,15 @@ def _answer_rows(path: Path) -> list[tuple[str, Any]]:
         raise FileNotFoundError(f"{path}: answers file not found")
     if path.suffix.lower() == ".json":
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(_text(path))
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e})") from None
         items = data.get("answers", data) if isinstance(data, dict) else data
         if not isinstance(items, list):
             raise ValueError(f"{path}: expected a list of answers")
         return [(f"{path}: entry {i + 1}", it) for i, it in enumerate(items)]
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
+    reader = csv.DictReader(io.StringIO(_text(path), newline=""))
+    try:
         if reader.fieldnames is None or "sample" not in reader.fieldnames:
             raise ValueError(f"{path}: line 1: header must name the columns, at least 'sample'")
         bad_cols = sorted(set(reader.fieldnames) - set(ANSWER_COLUMNS))
@@ -531,6 +540,30 @@ def _csv_answer(
             paper = paper_class(cls)
         except ValueError:
             raise ValueError(f"unknown class {cls!r}; known: {', '.join(names)}") from None
+def sample_id(value: Any) -> int | None:
+    """A pool index from an int or a text of 1 to 12 ASCII digits (not "١٠٨", "+5" or "1_0"), else None."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, np.integer)):
+        return int(value) if value >= 0 else None
+    text = str(value).strip()
+    return int(text) if text.isascii() and text.isdigit() and len(text) <= 12 else None
+
+
     if sizes[3] is None:
         raise ValueError(f"class {cls!r} needs all of w, l, h, d (metres)")
     return object_answer(s, cls, paper, sizes, pool, names, background)
+        except RecursionError:
+            raise ValueError(f"{path}: not valid JSON (nested too deeply)") from None
+    except csv.Error as e:
+        raise ValueError(f"{path}: line {reader.line_num}: not a CSV row ({e})") from None
+
+
+def _text(path: Path) -> str:
+    """The UTF-8 text of an answers file; a binary or unreadable one is a ValueError naming it."""
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}), not answers") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be read ({e.strerror})") from None

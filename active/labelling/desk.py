@@ -48,6 +48,9 @@ BOX_KEYS = ("x", "y", "z", "w", "l", "h", "yaw")
 
 
 @dataclass(frozen=True)
+BOX_LIMITS = {"x": 1000.0, "y": 1000.0, "z": 1000.0, "w": 100.0, "l": 100.0, "h": 100.0, "yaw": 1000.0}
+"""The largest magnitude of each box value the page may send (metres, radians): physical bounds far
+beyond any object, before the plausibility checks against the sample (`active.plausibility`)."""
 class VeloBox:
     """A 3D box in the velodyne frame: centroid x y z (m), sizes w l h (m), yaw (rad about z, 0 = +x;
     l lies along the heading)."""
@@ -62,14 +65,17 @@ class VeloBox:
 
     @staticmethod
     def from_dict(d: Any) -> VeloBox:
-        """From the page's JSON; a missing key or a value that is not a finite number is a ValueError."""
+        """From the page's JSON; a missing key, a value that is not a finite number or one outside
+        `BOX_LIMITS` is a ValueError."""
         if not isinstance(d, dict):
             raise ValueError("the answer has no box")
         vals = []
         for k in BOX_KEYS:
             v = d.get(k)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"box {k} must be a finite number, got {v!r}")
+                raise ValueError(f"box {k} must be a finite number, got {str(v)[:40]!r}")
+            if abs(v) > BOX_LIMITS[k]:
+                raise ValueError(f"box {k} = {str(v)[:20]} is outside +-{BOX_LIMITS[k]:g}")
             vals.append(float(v))
         return VeloBox(*vals)
 
@@ -227,7 +233,7 @@ class LabelDesk:
         if isinstance(sample, bool) or not isinstance(sample, (int, str)):
             raise ValueError(f"sample must be an integer, got {sample!r}")
         text = str(sample).strip()
-        if not text.isdigit() or len(text) > 12:
+        if not (text.isascii() and text.isdigit()) or len(text) > 12:  # "١٠٨" is not sample 108
             raise ValueError(f"sample must be an integer, got {str(sample)[:40]!r}")
         s = int(text)
         if s not in set(self.batch.tolist()):
@@ -443,7 +449,7 @@ class LabelDesk:
                 "seconds": round(float(before) + max(0.0, now - shown), 3),
             }
         )
-        write_json(path, record)
+        write_json(path, record, within=self.run.run_dir)  # no link below the run folder is followed
         self.answers()  # the cache is loaded; it takes the record once its file is in place
         assert self._answers is not None
         self._answers[s] = record

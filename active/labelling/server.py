@@ -7,6 +7,12 @@ cookie alone. No request parameter becomes a file path: the static files are a f
 an integer of the pending batch, and any query parameter outside a small set of names, or with a value
 that is not plain letters, digits, ``-`` or ``_``, is refused (400) before a route runs.
 
+Every refusal is a 4xx with a one-line JSON reason (``{"error": ...}``). Before the token, the ``Host``
+header must name the address served (a page of another site, its name pointed at 127.0.0.1, is
+refused); the token is compared in constant time on bytes; a body is read up to `MAX_BODY` bytes
+(413 beyond) and parsed strictly (`parse_json`: bounded integers, finite floats, bounded nesting).
+Every answer carries a content security policy that allows the page's own files only and no framing.
+
 The desk (`LabelDesk`) and its run (SQLite ledger, torch networks) live in one worker thread: every
 desk call goes through it in order. Committing a finished batch trains the next step there; meanwhile
 the state route answers from memory ("training") and the other routes say to wait (409).
@@ -15,12 +21,14 @@ the state route answers from memory ("training") and the other routes say to wai
 from __future__ import annotations
 
 import asyncio
+import hmac
 import json
+import math
 import re
 import secrets
 import threading
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -32,6 +40,102 @@ TOKEN_COOKIE = "frustal_token"
 TOKEN_HEADER = "x-frustal-token"
 QUERY_NAMES = {"token", "sample", "t"}
 _PLAIN = re.compile(r"^[A-Za-z0-9_-]{0,64}$")
+MAX_BODY = 1_000_000
+"""Bytes a request body may have (an answer is a few hundred); larger ones are refused (413) unread."""
+MAX_INT_DIGITS = 15
+MAX_FLOAT_CHARS = 40
+MAX_DEPTH = 8
+"""Nesting of arrays and objects an answer may have (it has 2)."""
+SECURITY_HEADERS = {
+    "Cache-Control": "no-store",
+    "X-Content-Type-Options": "nosniff",
+    "X-Frame-Options": "DENY",
+    "Referrer-Policy": "no-referrer",  # the page's URL carries the token
+    "Cross-Origin-Resource-Policy": "same-origin",
+    # the page's own files only: no inline script or style, no other origin, never inside a frame
+    "Content-Security-Policy": (
+        "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; "
+        "base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+    ),
+}
+
+
+class Refused(Exception):
+    """A bad request: ``status`` (4xx) and a one-line reason for the person or the client."""
+
+    def __init__(self, message: str, status: int = 400) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _strict_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_INT_DIGITS:
+        raise ValueError(f"an integer of {len(text)} digits (at most {MAX_INT_DIGITS})")
+    return int(text)
+
+
+def _strict_float(text: str) -> float:
+    v = float(text) if len(text) <= MAX_FLOAT_CHARS else math.inf
+    if not math.isfinite(v):
+        raise ValueError(f"the number {text[:20]}{'...' if len(text) > 20 else ''} is not a finite float")
+    return v
+
+
+def _no_constant(text: str) -> Any:
+    raise ValueError(f"{text} is not a number")
+
+
+def _depth(obj: Any, limit: int) -> int:
+    """Nesting depth of parsed JSON, counting no deeper than ``limit + 1``."""
+    if limit < 0 or not isinstance(obj, (list, dict)):
+        return 0
+    items = obj.values() if isinstance(obj, dict) else obj
+    return 1 + max((_depth(v, limit - 1) for v in items), default=0)
+
+
+def parse_json(body: bytes) -> Any:
+    """A request body as JSON, strictly: UTF-8, integers of at most `MAX_INT_DIGITS` digits, finite
+    floats (no NaN, Infinity or 1e400), nesting at most `MAX_DEPTH`. Anything else is `Refused` (400)."""
+    try:
+        obj = json.loads(
+            body.decode("utf-8"),
+            parse_int=_strict_int,
+            parse_float=_strict_float,
+            parse_constant=_no_constant,
+        )
+    except json.JSONDecodeError as e:
+        raise Refused(f"the answer is not JSON ({e.msg} at line {e.lineno} column {e.colno})") from None
+    except UnicodeDecodeError:
+        raise Refused("the answer is not JSON (not UTF-8 text)") from None
+    except ValueError as e:
+        raise Refused(f"the answer has a number refused: {e}") from None
+    except RecursionError:
+        raise Refused(f"the answer nests deeper than {MAX_DEPTH} levels") from None
+    if _depth(obj, MAX_DEPTH) > MAX_DEPTH:
+        raise Refused(f"the answer nests deeper than {MAX_DEPTH} levels")
+    return obj
+
+
+async def read_body(request: Any, limit: int) -> bytes:
+    """The request's body, at most ``limit`` bytes (else `Refused` 413, read no further); a body that
+    ends before its Content-Length (the client went away) is `Refused` too, not an error of the server."""
+    from starlette.requests import ClientDisconnect
+
+    declared = request.headers.get("content-length")
+    if declared is not None and not (declared.isascii() and declared.isdigit() and len(declared) <= 15):
+        raise Refused("Content-Length is not a number of bytes")
+    if declared is not None and int(declared) > limit:
+        raise Refused(f"the body has {int(declared)} bytes, more than the {limit} allowed", 413)
+    chunks, size = [], 0
+    try:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > limit:
+                raise Refused(f"the body has more than the {limit} bytes allowed", 413)
+            chunks.append(chunk)
+    except ClientDisconnect:
+        raise Refused("the request ended before its body did (shorter than its Content-Length)") from None
+    return b"".join(chunks)
 
 
 class DeskWorker:
@@ -102,41 +206,74 @@ def _token_of(request: Any) -> str | None:
     return request.query_params.get("token") or request.headers.get(TOKEN_HEADER) or None
 
 
-def create_app(worker: DeskWorker, token: str) -> Any:
-    """The Starlette app of one desk worker, guarded by ``token``."""
+def same_token(given: str | None, token: bytes) -> bool:
+    """Whether ``given`` (any text: a query, header or cookie value) is ``token``, compared in constant
+    time on bytes (any character, ASCII or not, compares; none raises)."""
+    if not given:
+        return False
+    return hmac.compare_digest(given.encode("utf-8", "replace"), token)
+
+
+def served_hosts(host: str, port: int) -> tuple[str, ...]:
+    """The ``Host`` header values of the address served: ``host:port`` (IPv6 in brackets), and for the
+    loopback interface also ``localhost:port``."""
+    shown = f"[{host}]" if ":" in host else host
+    out = [f"{shown}:{port}"]
+    if host in ("127.0.0.1", "::1", "localhost"):
+        out += [f"localhost:{port}", f"127.0.0.1:{port}"]
+    return tuple(dict.fromkeys(out))
+
+
+def create_app(
+    worker: DeskWorker,
+    token: str,
+    hosts: Collection[str] = ("127.0.0.1",),
+    max_body: int = MAX_BODY,
+) -> Any:
+    """The Starlette app of one desk worker, guarded by ``token``; ``hosts``: the ``Host`` header values
+    it answers (`served_hosts`); ``max_body``: bytes a request body may have."""
     from starlette.applications import Starlette
     from starlette.middleware import Middleware
     from starlette.middleware.base import BaseHTTPMiddleware
     from starlette.requests import Request
-    from starlette.responses import FileResponse, JSONResponse, PlainTextResponse, Response
+    from starlette.responses import FileResponse, JSONResponse, Response
     from starlette.routing import Route
 
+    token_bytes = token.encode("utf-8")
+    allowed_hosts = frozenset(h.lower() for h in hosts)
+
     def bad(message: str, status: int = 400) -> JSONResponse:
-        return JSONResponse({"error": message}, status_code=status)
+        return JSONResponse({"error": message}, status_code=status, headers=SECURITY_HEADERS)
+
+    def refuse(request: Request) -> JSONResponse | None:
+        """The refusal of a request before any route sees it, or None."""
+        host = request.headers.get("host", "")
+        if host.lower() not in allowed_hosts:
+            return bad(f"Host {host[:40]!r} is not the address this page is served on", 421)
+        if request.method == "POST":
+            ok = same_token(request.headers.get(TOKEN_HEADER), token_bytes)
+        else:
+            ok = any(
+                same_token(t, token_bytes) for t in (_token_of(request), request.cookies.get(TOKEN_COOKIE))
+            )
+        if not ok:
+            return bad("open the page with the URL frustal label printed (it carries a token)", 403)
+        raw_path = request.scope.get("raw_path", b"").decode("latin1")
+        if ".." in raw_path or "\\" in raw_path or "//" in raw_path or "%2" in raw_path.lower():
+            return bad("no such path")
+        for name, value in request.query_params.multi_items():
+            if name not in QUERY_NAMES or not _PLAIN.match(value):
+                return bad(f"parameter {name[:20]!r} refused")
+        return None
 
     class Guard(BaseHTTPMiddleware):
         async def dispatch(self, request: Request, call_next: Any) -> Response:
-            given = _token_of(request)
-            from_cookie = request.cookies.get(TOKEN_COOKIE)
-            if request.method == "POST":
-                ok = secrets.compare_digest(request.headers.get(TOKEN_HEADER, ""), token)
-            else:
-                ok = any(secrets.compare_digest(t, token) for t in (given, from_cookie) if t)
-            if not ok:
-                return PlainTextResponse(
-                    "403 Forbidden: open the page with the URL frustal label printed (it carries a token)",
-                    status_code=403,
-                )
-            raw_path = request.scope.get("raw_path", b"").decode("latin1")
-            if ".." in raw_path or "\\" in raw_path or "//" in raw_path or "%2" in raw_path.lower():
-                return PlainTextResponse("400: no such path", status_code=400)
-            for name, value in request.query_params.multi_items():
-                if name not in QUERY_NAMES or not _PLAIN.match(value):
-                    return PlainTextResponse(f"400: parameter {name[:20]!r} refused", status_code=400)
+            refusal = refuse(request)
+            if refusal is not None:
+                return refusal
             response = await call_next(request)
-            response.headers["Cache-Control"] = "no-store"
-            response.headers["X-Content-Type-Options"] = "nosniff"
-            if given and request.url.path == "/":
+            response.headers.update(SECURITY_HEADERS)
+            if _token_of(request) and request.url.path == "/":
                 response.set_cookie(TOKEN_COOKIE, token, httponly=True, samesite="strict")
             return response
 
@@ -146,7 +283,7 @@ def create_app(worker: DeskWorker, token: str) -> Any:
     async def static(request: Request) -> Response:
         name = request.path_params["name"]
         if name not in STATIC_FILES:  # a fixed list: no parameter ever reaches the file system
-            return PlainTextResponse("404: no such file", status_code=404)
+            return bad("no such file", 404)
         return FileResponse(STATIC_DIR / name, media_type=STATIC_FILES[name])
 
     async def favicon(request: Request) -> Response:
@@ -194,9 +331,9 @@ def create_app(worker: DeskWorker, token: str) -> Any:
         if (b := busy()) is not None:
             return b
         try:
-            body = json.loads(await request.body())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            return bad("the answer is not JSON")
+            body = parse_json(await read_body(request, max_body))
+        except Refused as e:
+            return bad(str(e), e.status)
         if not isinstance(body, dict):
             return bad("the answer must be a JSON object")
 
@@ -239,7 +376,17 @@ def create_app(worker: DeskWorker, token: str) -> Any:
         Route("/api/answer", answer, methods=["POST"]),
         Route("/api/undo", undo, methods=["POST"]),
     ]
-    return Starlette(routes=routes, middleware=[Middleware(Guard)])
+
+    async def not_found(request: Request, exc: Exception) -> Response:
+        return bad("no such page", 404)
+
+    async def not_allowed(request: Request, exc: Exception) -> Response:
+        return bad(f"{request.method} is not allowed here", 405)
+
+    handlers = {404: not_found, 405: not_allowed}
+    app = Starlette(routes=routes, middleware=[Middleware(Guard)], exception_handlers=handlers)
+    app.router.redirect_slashes = False  # a redirect would build its URL from the request's Host
+    return app
 
 
 def new_token() -> str:
@@ -253,8 +400,10 @@ def serve(
     port: int = 0,
     token: str | None = None,
     on_ready: Callable[[str], None] | None = None,
+    max_body: int = MAX_BODY,
 ) -> None:
-    """Serve the page until interrupted. port 0: a free one. on_ready(url) is called once bound."""
+    """Serve the page until interrupted. port 0: a free one. on_ready(url) is called once bound.
+    Requests must name ``host:port`` as their Host (`served_hosts`); max_body: bytes a body may have."""
     import socket
 
     import uvicorn
@@ -272,7 +421,8 @@ def serve(
     bound = sock.getsockname()[1]
     shown = f"[{host}]" if ":" in host else host
     url = f"http://{shown}:{bound}/?token={token}"
-    config = uvicorn.Config(create_app(worker, token), log_level="warning", access_log=False)
+    app = create_app(worker, token, hosts=served_hosts(host, bound), max_body=max_body)
+    config = uvicorn.Config(app, log_level="warning", access_log=False)
     server = uvicorn.Server(config)
     if on_ready is not None:
         on_ready(url)

@@ -133,8 +133,9 @@ def test_a_template_line_sits_on_the_proposal_ray_and_passes_the_check() -> None
     uv, _ = calib.rect_to_image(centre[None])
     np.testing.assert_allclose(uv[0], [150.0, 95.0], atol=1e-9)
     pool = _pool()
-    pool.table["x1"], pool.table["y1"], pool.table["x2"], pool.table["y2"] = 100.0, 50.0, 200.0, 140.0
-    line = label_template(pool, 1, calib)  # no frustum points: 20 m on the ray through (150, 95)
+    # a box a little below the horizon (v 160, the principal point's row 150): on the ground at 20 m
+    pool.table["x1"], pool.table["y1"], pool.table["x2"], pool.table["y2"] = 100.0, 140.0, 200.0, 180.0
+    line = label_template(pool, 1, calib)  # no frustum points: 20 m on the ray through (150, 160)
     a = answer_from_kitti(line, 1, pool, PRETRAINED_CLASSES, 2, calib)
     assert line.startswith("Car ") and a.labels.tolist() == [0]
     assert a.sizes_m[0, 3] == pytest.approx(20.0, abs=0.02)  # 2-decimal rounding of the location

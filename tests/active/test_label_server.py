@@ -3,7 +3,6 @@ answer, undo, the batch's commit, and the server's guard (token, paths, paramete
 
 from __future__ import annotations
 
-import argparse
 import http.client
 import json
 import math
@@ -17,15 +16,14 @@ from label_support import free_port, make_label_run, start_server
 from active.labelling.desk import LabelDesk, VeloBox, kitti_line
 from active.labelling.server import DeskWorker, create_app
 from active.ledger import Ledger
-from active.loop import ledger_path
+from active.loop import ActiveRun, ledger_path
+from active.runs import open_run
 
 TOKEN = "t0ken"
 
 
 def open_desk(run: Path) -> LabelDesk:
-    from active.cli import _open_run
-
-    info, r = _open_run(argparse.Namespace(run=str(run), strategy=None, repeat=0))
+    info, r = open_run(run)
     return LabelDesk(r, info["data"])
 
 
@@ -147,6 +145,21 @@ def test_the_last_step_finishes_the_run(tmp_path, kitti_sample):
         again.run.close()
 
 
+def test_a_run_that_needs_no_person_has_no_desk(label_run, tmp_path):
+    """The desk takes its batch from the run (`ActiveRun.pending_batch`), which a run whose annotator
+    answers every query itself refuses: nothing is drawn or recorded as pending."""
+    info, person = open_run(label_run)
+    pool, val, test = person.pool, person.val, person.test
+    person.close()
+    sim = ActiveRun(tmp_path / "sim", "random", 0, person.cfg, pool, val, test, annotator="simulated")
+    try:
+        with pytest.raises(ValueError, match=r"random__r0: its annotator \(simulated\) answers every query"):
+            LabelDesk(sim, info["data"])
+        assert sim.ledger.pending() is None
+    finally:
+        sim.close()
+
+
 def test_a_batch_of_skips_only_is_refused(label_run):
     desk = open_desk(label_run)
     try:
@@ -259,5 +272,201 @@ def test_a_frame_without_its_image_still_shows_its_views(tmp_path, kitti_sample)
         assert len(desk.points(batch[0])) > 0
         with pytest.raises(ValueError, match="cannot read image"):
             desk.crop_png(batch[0])
+    finally:
+        desk.run.close()
+
+
+# --- bad requests: each a 4xx with a one-line JSON reason, never a traceback ------------------------------
+
+
+def refused(r, status: int | tuple[int, ...] = 400) -> str:
+    """The reason of a refusal, checked to be ``status`` with a one-line JSON ``error``."""
+    want = status if isinstance(status, tuple) else (status,)
+    assert r.status_code in want, (r.status_code, r.text[:200])
+    assert r.headers["content-type"].startswith("application/json"), r.headers["content-type"]
+    reason = r.json()["error"]
+    assert isinstance(reason, str) and reason and "\n" not in reason and "Traceback" not in reason
+    return reason
+
+
+def answer_body(s: int, box: dict, step: int = 0, kind: str = "Car") -> dict:
+    return {"step": step, "sample": s, "type": kind, "box": box}
+
+
+def test_a_token_of_any_characters_is_refused_not_an_error(client):
+    for path in ["/api/state?token=%C3%A9", "/?token=%C3%A9t0ken", "/api/state?token=%E2%80%AE"]:
+        client.cookies.clear()
+        refused(client.get(path), 403)
+    client.cookies.clear()
+    refused(client.get("/api/state", headers={"X-Frustal-Token": "é".encode()}), 403)
+    refused(client.get("/api/state", headers={"Cookie": "frustal_token=\u00e9t0ken".encode()}), 403)
+    refused(client.post("/api/answer", json={}, headers={"X-Frustal-Token": "tö".encode()}), 403)
+
+
+def test_numbers_beyond_range_are_refused(client):
+    h = {"X-Frustal-Token": TOKEN, "Content-Type": "application/json"}
+    s = client.get("/api/state", headers=h).json()["current"]
+    box = client.get(f"/api/item?sample={s}", headers=h).json()["prefill"]["box"]
+    huge = "1" + "0" * 400  # 10**400 as a JSON integer
+    for key in ("x", "yaw", "w"):
+        text = json.dumps(answer_body(s, {**box, key: "HUGE"})).replace('"HUGE"', huge)
+        assert "401 digits" in refused(client.post("/api/answer", content=text, headers=h))
+    text = json.dumps(answer_body(s, box)).replace('"step": 0', '"step": ' + "9" * 5000)
+    assert "digits" in refused(client.post("/api/answer", content=text, headers=h))
+    for bad in ('{"x": 1e400}', '{"x": NaN}', '{"x": -Infinity}'):
+        refused(client.post("/api/answer", content=bad, headers=h))
+    reason = refused(client.post("/api/answer", json=answer_body(s, {**box, "yaw": 1e308}), headers=h))
+    assert "yaw" in reason
+    assert not (client.worker.desk.step_dir(0) / f"{s}.json").exists()
+
+
+def test_deep_nesting_bad_utf8_and_wrong_shapes_are_refused(client):
+    h = {"X-Frustal-Token": TOKEN}
+    assert "nests deeper" in refused(client.post("/api/answer", content=b"[" * 100_000, headers=h))
+    deep = b'{"a":' * 20 + b"1" + b"}" * 20
+    assert "nests deeper" in refused(client.post("/api/answer", content=deep, headers=h))
+    assert "UTF-8" in refused(client.post("/api/answer", content=b'{"step": "\xff"}', headers=h))
+    for body in ("[]", "3", '"x"', "null", '{"box": [1, 2]}', '{"step": 0, "sample": [0]}'):
+        refused(client.post("/api/answer", content=body, headers=h))
+
+
+def test_the_body_limit(client, label_run):
+    h = {"X-Frustal-Token": TOKEN}
+    reason = refused(client.post("/api/answer", content=b" " * 2_000_001, headers=h), 413)
+    assert "more than the 1000000 bytes" in reason
+    # configurable: a tiny limit refuses an ordinary answer
+    worker = client.worker
+    from starlette.testclient import TestClient
+
+    with TestClient(create_app(worker, TOKEN, max_body=64), base_url="http://127.0.0.1") as small:
+        s = small.get("/api/state", headers=h).json()["current"]
+        body = {"step": 0, "sample": s, "type": "Background", "pad": "x" * 100}
+        refused(small.post("/api/answer", json=body, headers=h), 413)
+
+
+def test_sample_ids_in_other_digits_are_refused(client, label_run):
+    h = {"X-Frustal-Token": TOKEN}
+    s = client.get("/api/state", headers=h).json()["current"]
+    arabic = "".join(chr(0x0660 + int(c)) for c in str(s))  # "١٠٨" for 108
+    for sample in (arabic, f"+{s}", f"{s}.0", f"0x{s:x}", "\u0967"):
+        body = {"step": 0, "sample": sample, "type": "Background"}
+        reason = refused(client.post("/api/answer", json=body, headers=h))
+        assert "sample must be an integer" in reason, reason
+    assert not list((label_run / "labelling").rglob("*.json"))
+
+
+def test_host_and_framing(client):
+    h = {"X-Frustal-Token": TOKEN}
+    for host in ("evil.example", "evil.example:80", "127.0.0.1.evil.example", ""):
+        reason = refused(client.get("/api/state", headers={**h, "Host": host}), 421)
+        assert "Host" in reason
+        r = client.get("/api/state/", headers={**h, "Host": host}, follow_redirects=False)
+        assert r.status_code == 421 and "evil" not in r.headers.get("location", "")
+    r = client.get("/api/state/", headers=h, follow_redirects=False)
+    assert r.status_code == 404 and "location" not in r.headers  # no redirect echoing the request's Host
+    for path in ("/", "/api/state", "/static/app.js"):
+        r = client.get(path, headers=h)
+        assert r.status_code == 200
+        assert r.headers["x-frame-options"] == "DENY"
+        csp = r.headers["content-security-policy"]
+        assert "frame-ancestors 'none'" in csp and "default-src 'none'" in csp and "script-src 'self'" in csp
+    refused(client.get("/api/nothing", headers=h), 404)
+    refused(client.put("/api/answer", headers=h), 405)
+
+
+def test_served_hosts():
+    from active.labelling.server import same_token, served_hosts
+
+    assert served_hosts("127.0.0.1", 8000) == ("127.0.0.1:8000", "localhost:8000")
+    assert served_hosts("::1", 5) == ("[::1]:5", "localhost:5", "127.0.0.1:5")
+    assert served_hosts("10.0.0.2", 80) == ("10.0.0.2:80",)
+    assert same_token("t0ken", b"t0ken") and not same_token("é", b"t0ken") and not same_token(None, b"x")
+
+
+def test_answers_outside_their_frustum_are_refused_by_rule(client, label_run):
+    h = {"X-Frustal-Token": TOKEN}
+    s = client.get("/api/state", headers=h).json()["current"]
+    box = client.get(f"/api/item?sample={s}", headers=h).json()["prefill"]["box"]
+    ok = client.post("/api/answer", json=answer_body(s, box), headers=h)  # the prefill itself is plausible
+    assert ok.status_code == 200, ok.text
+    client.post("/api/undo", headers=h)
+    far = 100.0 / math.dist((0, 0, 0), (box["x"], box["y"], box["z"]))  # on the ray, 100 m out
+    cases = {
+        "at the LiDAR origin": ({"x": 0.0, "y": 0.0, "z": 0.0}, ("in front",)),
+        "20 m behind the camera": ({"x": -20.0}, ("in front",)),
+        "50 m to the side": ({"y": box["y"] + 50.0}, ("frustum",)),
+        "30 m under the ground": ({"z": box["z"] - 30.0}, ("frustum", "ground")),
+        "60 m up": ({"z": box["z"] + 60.0}, ("frustum", "ground")),
+        "3 m under the ground": ({"z": box["z"] - 3.0}, ("frustum", "ground")),
+        "a 60 m long car": ({"l": 60.0}, ("size",)),
+        "beyond every point": ({k: box[k] * far for k in ("x", "y", "z")}, ("distance",)),
+    }
+    for name, (change, rules) in cases.items():
+        reason = refused(client.post("/api/answer", json=answer_body(s, {**box, **change}), headers=h))
+        assert any(f"rule '{r}'" in reason for r in rules) and "off by" in reason, (name, reason)
+    assert not list((label_run / "labelling").rglob("*.json"))
+
+
+def test_a_body_shorter_than_its_length_is_no_server_error(label_run, tmp_path):
+    """uvicorn itself: a client that sends less than its Content-Length and goes away, or announces 50 MB."""
+    import socket
+    import time
+
+    port = free_port()
+    log = tmp_path / "server.log"
+    proc, url = start_server(label_run, port, log)
+    token = url.split("token=")[1]
+    try:
+        head = (f"POST /api/answer HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nX-Frustal-Token: {token}\r\n"
+                "Content-Type: application/json\r\nContent-Length: {n}\r\n\r\n")  # fmt: skip
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
+            sock.sendall(head.format(n=1000).encode() + b'{"step": 0')
+            sock.shutdown(socket.SHUT_WR)
+            sock.recv(4096)
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
+            sock.sendall(head.format(n=50_000_000).encode() + b"[" * 1000)
+            reply = sock.recv(4096).decode(errors="replace")
+        assert reply.startswith("HTTP/1.1 413") and "more than the 1000000 bytes" in reply, reply[:300]
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
+            sock.sendall(f"GET /api/state HTTP/1.1\r\nHost: evil.example:{port}\r\n"
+                         f"X-Frustal-Token: {token}\r\n\r\n".encode())  # fmt: skip
+            assert sock.recv(4096).startswith(b"HTTP/1.1 421")
+        con = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+        con.request("GET", "/api/state", headers={"X-Frustal-Token": token})
+        assert json.loads(con.getresponse().read())["step"] == 0
+        time.sleep(0.5)
+        text = log.read_text(errors="replace")
+        assert "Traceback" not in text and "ClientDisconnect" not in text and "ERROR" not in text, text
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+
+
+def test_the_file_import_takes_the_same_checks(label_run):
+    from active.annotators import read_answers
+
+    desk = open_desk(label_run)
+    try:
+        batch = desk.state()["batch"]
+        s = batch[0]
+        box = prefilled(desk, s)
+        calib = desk.calib(str(desk.pool.table[s]["frame_id"]))
+        folder = label_run.parent / "label_2"
+        folder.mkdir()
+        for other in batch[1:]:
+            (folder / f"{other}.txt").write_text("Background\n")
+        for change, rule in (({"x": -20.0}, "in front"), ({"z": box["z"] + 60.0}, "frustum")):
+            line = kitti_line("Car", VeloBox(**{**box, **change}), desk._box2d(s), calib)
+            (folder / f"{s}.txt").write_text(line + "\n")
+            with pytest.raises(ValueError, match=f"{s}.txt: line 1: .*rule '{rule}'"):
+                read_answers(folder, desk.batch, desk.pool, desk.class_names, 2, desk.dataset.root)
+        arabic = "".join(chr(0x0660 + int(c)) for c in str(s))
+        (folder / f"{s}.txt").rename(folder / f"{arabic}.txt")
+        with pytest.raises(ValueError, match="is not an integer"):
+            read_answers(folder, desk.batch, desk.pool, desk.class_names, 2, desk.dataset.root)
+        binary = label_run.parent / "answers.csv"
+        binary.write_bytes(b"\xff\xfe\x00sample\x00")
+        with pytest.raises(ValueError, match=f"{binary}: not UTF-8 text"):
+            read_answers(binary, desk.batch, desk.pool, desk.class_names, 2, desk.dataset.root)
     finally:
         desk.run.close()
