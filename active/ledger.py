@@ -69,12 +69,16 @@ class Ledger:
         # Autocommit mode; transactions are opened explicitly (BEGIN IMMEDIATE) so that each public writer is
         # atomic. timeout: a reader (eval, `frustal report`) may hold the file briefly.
         self.con = sqlite3.connect(str(self.path), isolation_level=None, timeout=60.0)
-        self.con.execute("PRAGMA journal_mode=DELETE")
-        self.con.execute("PRAGMA synchronous=FULL")
-        with self.transaction():
-            for stmt in SCHEMA.strip().split(";"):
-                if stmt.strip():
-                    self.con.execute(stmt)
+        try:
+            self.con.execute("PRAGMA journal_mode=DELETE")
+            self.con.execute("PRAGMA synchronous=FULL")
+            with self.transaction():
+                for stmt in SCHEMA.strip().split(";"):
+                    if stmt.strip():
+                        self.con.execute(stmt)
+        except sqlite3.DatabaseError as e:  # a damaged file or another program's: said, not a traceback
+            self.con.close()
+            raise ValueError(f"{self.path}: not a frustal ledger, or a damaged one (SQLite: {e})") from None
 
     def close(self) -> None:
         self.con.close()

@@ -313,8 +313,8 @@ def _load_array(path: Path, name: str, **kw: Any) -> np.ndarray:
     """One array file of a store; a damaged one is a ValueError naming it."""
     try:
         return np.load(path / name, allow_pickle=False, **kw)
-    except (ValueError, OSError, EOFError) as e:
-        raise ValueError(f"{path / name}: damaged array file ({e})") from None
+    except Exception as e:  # numpy's header parser raises many types (SyntaxError, TokenError, ...)
+        raise ValueError(f"{path / name}: damaged array file ({type(e).__name__}: {e})") from None
 
 
 def _bad_label_ids(labels: np.ndarray, meta: dict[str, Any]) -> str:

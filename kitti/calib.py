@@ -137,9 +137,11 @@ def read_calib(path: str | Path) -> Calibration:
     """Read a KITTI calib file. Missing P2/R0_rect/Tr_velo_to_cam is a `KittiFormatError` naming the key."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as e:
         raise KittiFormatError(path, f"cannot read calib file ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise KittiFormatError(path, f"calib file is not text (byte {e.start}: {e.reason})") from None
     values: dict[str, np.ndarray] = {}
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()

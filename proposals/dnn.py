@@ -113,8 +113,10 @@ def load_card(path: str | Path) -> ModelCard:
     if not path.is_file():
         raise FileNotFoundError(f"model card {path}: no such file")
     try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
+        raw = yaml.safe_load(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"model card {path}: not UTF-8 text (byte {e.start})") from None
+    except (yaml.YAMLError, RecursionError) as e:
         raise ValueError(f"model card {path}: not valid YAML ({e})") from None
     if not isinstance(raw, dict):
         raise ValueError(f"model card {path}: must be a mapping of keys, got {type(raw).__name__}")
