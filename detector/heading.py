@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -23,8 +23,12 @@ import torch
 from detector.model import FrustumNet, decode_heading, heading_loss
 from kitti.labels import angle_error
 
+if TYPE_CHECKING:
+    from frustum.maps import MapRows
+    from frustum.store import SampleStore
 
-def heading_targets(store: Any, data: str | Path | None = None) -> np.ndarray:
+
+def heading_targets(store: SampleStore, data: str | Path | None = None) -> np.ndarray:
     """(N,) alpha (radians) of each sample's labelled object; NaN for samples on none (and for every
     Background sample). data: the
     KITTI-layout root the store was cut from (default: the store's ``meta["data"]``)."""
@@ -69,7 +73,7 @@ def with_heading(model: FrustumNet, kind: str, bins: int = 12, seed: int = 0) ->
 
 
 @torch.no_grad()  # not inference_mode: the features feed a trained layer
-def trunk_features(model: FrustumNet, maps: Any, batch_size: int = 512) -> torch.Tensor:
+def trunk_features(model: FrustumNet, maps: MapRows, batch_size: int = 512) -> torch.Tensor:
     """(N, F) float32 trunk features of `maps` (N, 2, S, S), eval mode."""
     model.eval()
     parts = []
@@ -98,9 +102,9 @@ class HeadingFit:
 
 def fit_heading(
     model: FrustumNet,
-    maps: Any,
+    maps: MapRows,
     alpha: np.ndarray,
-    val_maps: Any = None,
+    val_maps: MapRows | None = None,
     val_alpha: np.ndarray | None = None,
     epochs: int = 40,
     lr: float = 1e-3,
@@ -141,7 +145,7 @@ def fit_heading(
             total += float(loss.detach()) * len(idx)
         losses.append(total / len(target))
         model.heading_out.eval()
-        if val_feats is not None and len(val_target):
+        if val_feats is not None and val_target is not None and len(val_target):
             with torch.inference_mode():
                 pred = decode_heading(model.heading_out(val_feats), model.cfg).numpy()
             med = float(np.degrees(np.median(angle_error(pred, val_target))))
