@@ -15,10 +15,14 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # torch is imported by the functions that need it: `--device` parsing stays light
+    import argparse
+
     import torch
+
+    from detector.model import NetConfig
 
 ENV = "FRUSTAL_DEVICE"
 CHOICES = ("auto", "cpu", "cuda", "cuda:N")
@@ -84,7 +88,7 @@ def rng_devices(device: torch.device) -> list[int]:
     return [device.index if device.index is not None else torch.cuda.current_device()]
 
 
-def add_device_argument(parser: Any) -> None:
+def add_device_argument(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--device`` for a command that trains or predicts (argparse parser or group)."""
     parser.add_argument(
         "--device",
@@ -108,7 +112,7 @@ CPU_ACTIVATION_BUDGET = 64 * 2**20
 DEFAULT_INFERENCE_BATCH = 512
 
 
-def cpu_batch_cap(net_cfg: Any, batch_size: int, device: torch.device) -> int:
+def cpu_batch_cap(net_cfg: NetConfig | None, batch_size: int, device: torch.device) -> int:
     """`batch_size`, on the CPU cut so that a conv layer's output for the batch (channels x S x S float32)
     fits `CPU_ACTIVATION_BUDGET` (elsewhere, or without a net config, unchanged)."""
     if device.type != "cpu" or net_cfg is None:
@@ -117,7 +121,7 @@ def cpu_batch_cap(net_cfg: Any, batch_size: int, device: torch.device) -> int:
     return max(1, min(int(batch_size), CPU_ACTIVATION_BUDGET // per_sample))
 
 
-def inference_batch(net_cfg: Any, batch_size: int | None, device: torch.device) -> int:
+def inference_batch(net_cfg: NetConfig | None, batch_size: int | None, device: torch.device) -> int:
     """The batch of an inference pass: `batch_size` when given; else `DEFAULT_INFERENCE_BATCH`, cut on the
     CPU by `cpu_batch_cap`. S=32 networks keep 512; the paper's S=100 gets 52."""
     if batch_size is not None:
