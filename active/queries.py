@@ -106,7 +106,7 @@ def random_scores(probs: np.ndarray, rng: np.random.Generator | None = None) -> 
     """The baseline: i.i.d. uniform scores, so the top k is a uniform sample without replacement."""
     if rng is None:
         raise ValueError("the random query needs a numpy Generator")
-    return rng.random(np.asarray(probs).shape[0])
+    return rng.random(int(np.asarray(probs).shape[0]))
 
 
 def get_query(name: str) -> QuerySpec:
