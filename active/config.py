@@ -60,7 +60,7 @@ class LoopConfig:
     """Alg. 1. initial_per_class: class-balanced random initial set (per class; fewer if a class has fewer).
     query_size: k samples queried per step. steps: K query steps after step 0. target_accuracy: stop early
     once the fair test accuracy reaches it (0 = off). mc_samples: T. ensemble_members: E.
-    ensemble_strategy: how `detector.train.train_ensemble` trains members ("sequential" inside a grid worker,
+    ensemble_strategy: how `detector.ensemble.train_ensemble` trains members ("sequential" in a grid worker,
     "auto"/"processes" to use the cores for one run). warm_start: fine-tune the previous step's networks
     instead of retraining from scratch (the paper's future work). seed: base seed; repeat r uses
     seed + 1000 r. keep_checkpoints: "last" (only the newest step's networks stay on disk) or "all".

@@ -8,7 +8,7 @@ One contract for all (as in baal): `Estimator.predict_samples(maps) -> probs (N,
   rate. The dropout layers sit after the convolutional trunk (``FrustumNet.trunk``: convs + pool + FC1), so
   the trunk runs once per sample and only the head is sampled T times (`detector.infer.mc_dropout_probs`).
 - ``ensemble``: a deep ensemble (Lakshminarayanan et al. 2017), S = E networks of the same architecture with
-  different random initialisation (and data order), trained by `detector.train.train_ensemble`.
+  different random initialisation (and data order), trained by `detector.ensemble.train_ensemble`.
 
 `Estimator.predict_fair(maps)` is the paper's fair evaluation protocol (Sec. IV-A): MC-dropout nets are
 evaluated with one pass without dropout, ensembles with one member (member 0), a softmax net as it is.
@@ -209,9 +209,9 @@ class EnsembleEstimator(Estimator):
     ) -> dict[str, Any]:
         if init_states is not None:  # warm start: members fine-tune from their own previous weights
             return super().fit(train, val, seed, init_states, resume_dir)
-        from detector.train import train_ensemble
+        from detector.ensemble import train_ensemble
 
-        models, hists = train_ensemble(
+        fitted = train_ensemble(
             train,
             val,
             self.net_cfg,
@@ -219,11 +219,10 @@ class EnsembleEstimator(Estimator):
             members=self.E,
             seeds=self.member_seeds(seed),
             strategy=self.strategy,
-            return_history=True,
             resume_dir=resume_dir,
         )
-        self.models = list(models)
-        return {"histories": hists}
+        self.models = list(fitted.models)
+        return {"histories": fitted.histories}
 
     def _members(self, maps: Any) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()

@@ -21,7 +21,7 @@ def train_full_reference(
     import torch
 
     from detector.fit import fit_and_evaluate, save_fitted
-    from detector.train import discard_resume_state
+    from detector.train_state import discard_resume_state
     from frustum.store import open_store
 
     if threads > 0:

@@ -24,9 +24,10 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from detector.ensemble import train_ensemble  # noqa: E402
 from detector.infer import predict  # noqa: E402
 from detector.model import NetConfig, count_parameters  # noqa: E402
-from detector.train import NetTrainConfig, TensorData, train_ensemble, train_network  # noqa: E402
+from detector.train import NetTrainConfig, TensorData, train_network  # noqa: E402
 
 
 def fake_data(n: int, size: int, classes: int = 5, seed: int = 0) -> TensorData:

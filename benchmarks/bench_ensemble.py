@@ -40,19 +40,20 @@ tuned = keep_freed_memory()
 import torch
 from bench_detector import fake_data
 from detector.model import NetConfig
-from detector.train import NetTrainConfig, train_ensemble
+from detector.ensemble import train_ensemble
+from detector.train import NetTrainConfig
 cfg = NetConfig(**{net!r})
 tc = NetTrainConfig(epochs={epochs}, batch_size={batch}, patience=0, num_threads={threads},
                  channels_last={channels_last})
 data = fake_data({samples}, cfg.size)
 r0 = resource.getrusage(resource.RUSAGE_SELF); c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
 t = time.perf_counter()
-models = train_ensemble(data, None, cfg, tc, members={members}, strategy={strategy!r}, workers={workers})
+fitted = train_ensemble(data, None, cfg, tc, members={members}, strategy={strategy!r}, workers={workers})
 wall = time.perf_counter() - t
 r1 = resource.getrusage(resource.RUSAGE_SELF); c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
 cpu = sum(b.ru_utime + b.ru_stime - a.ru_utime - a.ru_stime for a, b in ((r0, r1), (c0, c1)))
 sha = []
-for m in models:
+for m in fitted.models:
     h = hashlib.sha256()
     for k, v in sorted(m.state_dict().items()):
         h.update(k.encode()); h.update(v.detach().contiguous().numpy().tobytes())

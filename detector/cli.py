@@ -105,7 +105,8 @@ def run_train(args: argparse.Namespace) -> int:
     from detector.fit import check_compatible, fit_and_evaluate, profile_sections, save_fitted
     from detector.metrics import format_metrics
     from detector.model import NetConfig
-    from detector.train import NetTrainConfig, discard_resume_state
+    from detector.train import NetTrainConfig
+    from detector.train_state import discard_resume_state
     from frustum.store import concat_stores, open_store
 
     dev = apply_device_argument(args.device)

@@ -87,7 +87,7 @@ def fit_and_evaluate(
 
     The test pass runs with the training's thread count (``train_cfg.num_threads`` when > 0, restored
     after). resume_path: the kill-safe training state (`detector.train.train_network`); the caller
-    discards it (`detector.train.discard_resume_state`) once it has written its result.
+    discards it (`detector.train_state.discard_resume_state`) once it has written its result.
     """
     import numpy as np
     import torch

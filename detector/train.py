@@ -1,56 +1,52 @@
-"""Training of the LiDAR ConvNet (one network, and deep ensembles).
+"""Training of one LiDAR ConvNet: its config, its epochs, and `train_network`.
 
-Loss: cross-entropy on the class + ``box_weight`` x MSE on the normalised box t = (w, l, h, d) / maxima,
-the MSE averaged over the 4 components and over the *object* samples of the batch only (never Background:
-its targets are zeros by convention and carry no geometry). MSE rather than smooth-L1 because the paper
-reports (and the active loop tracks) the MSE of t, and t lies in [0, ~1] where the two barely differ.
-Optimiser: Adam with L2 weight decay 1e-4 (the paper's "l2 regularization"), dropout 0.5 in the head.
-Early stopping: after each epoch the validation loss is computed; training stops when it has not improved
-for ``patience`` epochs and the best epoch's weights are returned.
+Loss: `detector.losses` (cross-entropy + ``box_weight`` x the box MSE over object samples). Optimiser: Adam
+with L2 weight decay 1e-4 (the paper's "l2 regularization"), dropout 0.5 in the head. Early stopping:
+after each epoch the validation loss is computed; training stops when it has not improved for
+``patience`` epochs and the best epoch's weights are returned (`detector.hooks.KeepBestEpoch`).
 
 Determinism: ``seed`` seeds the initial weights and dropout (torch.manual_seed) and a separate generator
 for the data order, so the same seed, data and thread count give the same network.
 
-`train_network` runs a `Trainer`, whose `TrainState` is everything that goes from one epoch to the next.
-Resuming: with ``resume_path`` that state (weights, optimiser, the data-order, augmentation and dropout
-generators, history, best epoch) is saved there after an epoch (at most every
-``resume_every_s`` seconds, and after the last one), atomically; a later call with the same data, configs
-and seed goes on from the last saved epoch and ends with the network an uninterrupted run gives (same
-thread count). The caller deletes the file once it has saved its result (`discard_resume_state`).
-
-Data: any object with ``.maps (N,2,S,S)`` (float16 memmap is fine), ``.labels (N,)``, ``.targets (N,4)``
-and ``.background`` (int | None) — a `frustum.store.SampleStore` or a small dataclass. The maps are
-converted once per training into one contiguous float32 tensor (memmap reads per batch are slow).
+`train_network` runs a `Trainer`: it checks the data (`detector.train_data`), builds the
+`detector.train_state.TrainState`, and runs the `detector.train_loop.EpochLoop` with its hooks
+(`detector.hooks`: best epoch, the resume file, progress). Resuming: with ``resume_path`` the state is saved
+there after an epoch (at most every ``resume_every_s`` seconds, and after the last one), atomically; a
+later call with the same data, configs and seed goes on from the last saved epoch and ends with the network
+an uninterrupted run gives (same thread count). The caller deletes the file once it has saved its result
+(`detector.train_state.discard_resume_state`). Ensembles: `detector.ensemble`.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 import os
-import sys
 import time
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
-from typing import Any, Protocol
+from dataclasses import asdict, dataclass
+from typing import Any, cast
 
-import numpy as np
 import torch
 from torch.nn import functional as F
 
-from core.io import write_atomic
 from detector.device import cpu_batch_cap, resolve_device
+from detector.hooks import KeepBestEpoch, PeriodicStateSave, ProgressReport
+from detector.losses import class_weights, detection_loss, object_mask
 from detector.model import FrustumNet, NetConfig
+from detector.train_data import SampleData, TensorData, augment_intensity, to_tensors
+from detector.train_loop import EpochLoop, Hook
+from detector.train_state import TrainState, resume_fingerprint
 
-
-class SampleData(Protocol):
-    """What training needs from a sample store (see `frustum.store.SampleStore`)."""
-
-    maps: Any  # (N, 2, S, S) float16/float32 array-like
-    labels: Any  # (N,) int
-    targets: Any  # (N, 4) float
-    background: int | None
-
+__all__ = [
+    "NetTrainConfig",
+    "SampleData",
+    "TensorData",
+    "TrainState",
+    "Trainer",
+    "augment_intensity",
+    "detection_loss",
+    "to_tensors",
+    "train_network",
+]
 
 OPTIMIZERS = ("adam", "adamw")
 LR_SCHEDULES = ("constant", "cosine")
@@ -125,101 +121,28 @@ class NetTrainConfig:
             raise ValueError(f"NetTrainConfig.lr_schedule: {self.lr_schedule!r} not in {known}")
 
 
-@dataclass
-class TensorData:
-    """An in-memory sample set: maps (N,2,S,S) float32, labels (N,) int64, targets (N,4) float32."""
-
-    maps: torch.Tensor
-    labels: torch.Tensor
-    targets: torch.Tensor
-    background: int | None = None
-
-    def __len__(self) -> int:
-        return int(self.labels.shape[0])
-
-
-def to_tensors(data: SampleData, limit: int = 0) -> TensorData:
-    """Copy a store (or anything `SampleData`-shaped) into float32/int64 tensors, once.
-
-    `limit` > 0 keeps only the first `limit` samples of a fixed permutation (seeded by N) so a validation
-    subset is the same in every call.
-    """
-    if isinstance(data, TensorData):
-        return data
-    n = len(data.labels)
-    idx = None
-    if 0 < limit < n:
-        idx = np.sort(np.random.default_rng(n).permutation(n)[:limit])
-    maps_np = data.maps if idx is None else data.maps[idx]
-    maps = torch.from_numpy(np.ascontiguousarray(np.asarray(maps_np, dtype=np.float32)))
-    labels_np = np.asarray(data.labels, dtype=np.int64)
-    targets_np = np.asarray(data.targets, dtype=np.float32)
-    if idx is not None:
-        labels_np, targets_np = labels_np[idx], targets_np[idx]
-    if maps.dim() != 4:
-        raise ValueError(f"sample maps must be (N, C, S, S), got {tuple(maps.shape)}")
-    if labels_np.shape != (maps.shape[0],) or targets_np.shape[0] != maps.shape[0]:
-        raise ValueError(
-            f"inconsistent sample set: maps {tuple(maps.shape)}, labels {labels_np.shape}, "
-            f"targets {targets_np.shape}"
-        )
-    bg = getattr(data, "background", None)
-    return TensorData(maps, torch.from_numpy(labels_np.copy()), torch.from_numpy(targets_np.copy()), bg)
-
-
-def object_mask(labels: torch.Tensor, background: int | None) -> torch.Tensor:
-    """(N,) bool: samples that carry a box target (every sample that is not Background)."""
-    if background is None:
-        return torch.ones_like(labels, dtype=torch.bool)
-    return labels != background
-
-
-def detection_loss(
-    logits: torch.Tensor,
-    box: torch.Tensor,
-    labels: torch.Tensor,
-    targets: torch.Tensor,
-    background: int | None,
-    box_weight: float,
-    class_weight: torch.Tensor | None = None,
-    distance_loss: str = "mse",
-    distance_ref: float = 0.25,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(total, cross-entropy, box MSE) of one batch; the MSE over object samples only (0 if none).
-
-    distance_loss "relative" weights each object's squared error on t_d (column 3) by (distance_ref / t_d)^2,
-    "relative-near" by max(1, that) (`NetTrainConfig.distance_loss`); the returned MSE is then the weighted
-    one."""
-    ce = F.cross_entropy(logits, labels, weight=class_weight)
-    mask = object_mask(labels, background)
-    n_obj = int(mask.sum())
-    if n_obj:
-        t_obj = targets[mask]
-        se = (box[mask] - t_obj) ** 2
-        if distance_loss != "mse":
-            t_d = t_obj[:, 3].clamp(min=1.0 / 80.0)  # 1 m at d_max 80: no weight blows up on a 0 target
-            w_d = (distance_ref / t_d[:, None]) ** 2
-            if distance_loss == "relative-near":
-                w_d = w_d.clamp(min=1.0)
-            se = torch.cat([se[:, :3], se[:, 3:] * w_d], dim=1)
-        mse = se.mean()
-    else:
-        mse = box.sum() * 0.0
-    return ce + box_weight * mse, ce, mse
+PROGRESS_FIELDS = (
+    ("loss", "train_loss", ".4f"),
+    ("val_acc", "val_accuracy", ".3f"),
+    ("val_mse", "val_mse", ".5f"),
+)
+"""What the progress bar or log line shows after each epoch (`detector.hooks.ProgressReport`)."""
 
 
 @torch.inference_mode()
 def _validate(
-    model: FrustumNet, data: TensorData, cfg: NetTrainConfig, channels_last: bool, dev: torch.device
+    model: torch.nn.Module, data: TensorData, net_cfg: NetConfig, cfg: NetTrainConfig, dev: torch.device
 ) -> dict[str, float]:
+    """The validation pass: mean cross-entropy ``ce``, box MSE over the objects ``mse``, ``loss`` (ce +
+    box_weight x mse) and ``accuracy`` of `model` on `data`."""
     model.eval()
     n = len(data)
     tot_ce = tot_se = 0.0
     n_obj = correct = 0
-    bs = cpu_batch_cap(model.cfg, cfg.eval_batch_size, dev)  # large maps: smaller batches on the CPU
+    bs = cpu_batch_cap(net_cfg, cfg.eval_batch_size, dev)  # large maps: smaller batches on the CPU
     for i in range(0, n, bs):
         x = data.maps[i : i + bs].to(dev)
-        if channels_last:
+        if cfg.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         y = data.labels[i : i + bs].to(dev)
         t = data.targets[i : i + bs].to(dev)
@@ -234,175 +157,9 @@ def _validate(
     return {"ce": ce, "mse": mse, "loss": ce + cfg.box_weight * mse, "accuracy": correct / max(n, 1)}
 
 
-def _class_weights(labels: torch.Tensor, num_classes: int, mode: str) -> torch.Tensor | None:
-    if mode == "none":
-        return None
-    counts = torch.bincount(labels, minlength=num_classes).float()
-    w = torch.where(counts > 0, counts.sum() / (num_classes * counts.clamp(min=1)), torch.zeros(()))
-    return w
-
-
-def augment_intensity(
-    maps: torch.Tensor, gain: float, speckle: float, generator: torch.Generator
-) -> torch.Tensor:
-    """A copy of a (B,2,S,S) batch with its intensity channel (1) scaled by a per-sample gain
-    exp(U(-gain, gain)) and a per-pixel factor exp(N(0, speckle^2)) where the depth channel (0) holds
-    a return, clipped to [0, 1]. The depth channel and empty pixels are unchanged."""
-    b = maps.shape[0]
-    factor = torch.exp((torch.rand(b, 1, 1, generator=generator) * 2.0 - 1.0) * gain)
-    if speckle > 0:
-        factor = factor * torch.exp(torch.randn(b, *maps.shape[2:], generator=generator) * speckle)
-    out = maps.clone()
-    hit = maps[:, 0] > 0
-    out[:, 1] = torch.where(hit, (maps[:, 1] * factor).clamp(0.0, 1.0), maps[:, 1])
-    return out
-
-
-RESUME_FORMAT = 1
-
-
-def _resume_fingerprint(
-    tr: TensorData,
-    va: TensorData | None,
-    net_cfg: NetConfig,
-    train_cfg: NetTrainConfig,
-    seed: int,
-    init: bool,
-) -> str:
-    """What a saved training state must have been made from: configs (not the thread count), seed, sizes
-    and a hash of the labels, targets and every 97th sample's maps (train and val)."""
-    import hashlib
-    import json
-
-    h = hashlib.sha256()
-    cfg = {k: v for k, v in asdict(train_cfg).items() if k != "num_threads"}
-    h.update(
-        json.dumps([RESUME_FORMAT, cfg, asdict(net_cfg), seed, init], sort_keys=True, default=str).encode()
-    )
-    for d in (tr, va):
-        if d is None:
-            h.update(b"none")
-            continue
-        h.update(str(len(d)).encode())
-        for t in (d.labels, d.targets, d.maps[::97]):
-            h.update(t.contiguous().numpy().tobytes())
-    return h.hexdigest()
-
-
-def _load_resume_state(path, fingerprint: str) -> dict | None:
-    """The saved state at `path` when it matches `fingerprint`; None when there is none, it was made from
-    other data or settings (a warning says so; it is replaced), or it cannot be read."""
-    import warnings
-
-    if path is None or not os.path.isfile(path):
-        return None
-    try:
-        # on the CPU: the generators' states must be CPU tensors; weights and optimiser state move to
-        # the network's device when loaded into it
-        st = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a torn or foreign file: start again rather than fail
-        warnings.warn(
-            f"{path}: unreadable training state ({type(e).__name__}: {e}); training from the start",
-            stacklevel=3,
-        )
-        return None
-    if not isinstance(st, dict) or st.get("fingerprint") != fingerprint:
-        warnings.warn(
-            f"{path}: a training state of other data or settings; training from the start", stacklevel=3
-        )
-        return None
-    return st
-
-
-def _save_resume_state(path, state: dict) -> None:
-    write_atomic(path, lambda tmp: torch.save(state, tmp))
-
-
-def discard_resume_state(path) -> None:
-    """Delete a finished training's saved state (after its result is safely written)."""
-    if path is not None:
-        try:
-            os.remove(path)
-        except FileNotFoundError:
-            pass
-
-
-HISTORY_KEYS = ("train_loss", "val_loss", "val_accuracy", "val_mse", "lr")
-"""The per-epoch lists of a training's history."""
-
-
-@dataclass
-class TrainState:
-    """Everything a training carries from one epoch to the next: what `Trainer` saves at ``resume_path``.
-
-    model / opt: the network (on the training device) and its optimiser; gen / aug_gen: the data-order and
-    augmentation generators (CPU); hist: the per-epoch history; best / best_state / best_epoch / bad: the
-    early stopping's best validation loss, its weights and epoch, and the epochs since; epoch / step: the
-    last finished epoch and optimiser step; finished: the training ended (a resume only returns it);
-    elapsed_before: seconds spent before this process went on with it.
-    """
-
-    model: FrustumNet
-    opt: torch.optim.Optimizer
-    gen: torch.Generator
-    aug_gen: torch.Generator
-    hist: dict[str, Any] = field(
-        default_factory=lambda: {
-            "train_loss": [],
-            "val_loss": [],
-            "val_accuracy": [],
-            "val_mse": [],
-            "lr": [],
-        }
-    )
-    best: float = math.inf
-    best_state: dict[str, torch.Tensor] | None = None
-    best_epoch: int = -1
-    bad: int = 0
-    epoch: int = 0
-    step: int = 0
-    finished: bool = False
-    elapsed_before: float = 0.0
-
-    def to_dict(self, fingerprint: str | None, elapsed: float, dev: torch.device) -> dict[str, Any]:
-        """The saved form (with torch's RNG, and the GPU's on a GPU: the dropout draws go on from it)."""
-        return {
-            "fingerprint": fingerprint,
-            "epoch": self.epoch,
-            "step": self.step,
-            "finished": self.finished,
-            "elapsed": elapsed,
-            "model": self.model.state_dict(),
-            "opt": self.opt.state_dict(),
-            "gen": self.gen.get_state(),
-            "aug_gen": self.aug_gen.get_state(),
-            "torch_rng": torch.get_rng_state(),
-            "cuda_rng": torch.cuda.get_rng_state(dev) if dev.type == "cuda" else None,
-            "hist": self.hist,
-            "best": self.best,
-            "best_state": self.best_state,
-            "best_epoch": self.best_epoch,
-            "bad": self.bad,
-        }
-
-    def load_dict(self, st: dict[str, Any], dev: torch.device) -> None:
-        """Go on from a saved form (`to_dict`), torch's RNG included."""
-        self.model.load_state_dict(st["model"])
-        self.opt.load_state_dict(st["opt"])
-        self.gen.set_state(st["gen"])
-        self.aug_gen.set_state(st["aug_gen"])
-        torch.set_rng_state(st["torch_rng"])
-        if dev.type == "cuda" and st.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state(st["cuda_rng"], dev)
-        self.hist, self.best, self.best_state = st["hist"], st["best"], st["best_state"]
-        self.best_epoch, self.bad = st["best_epoch"], st["bad"]
-        self.epoch, self.step, self.finished = st["epoch"], st["step"], st["finished"]
-        self.elapsed_before = st["elapsed"]
-
-
 class Trainer:
-    """One network's training (`train_network`): data checks, a fresh or resumed `TrainState`, the
-    epochs (train, validate, early-stop, save the state), and the best network at the end.
+    """One network's training (`train_network`): data checks, a fresh `TrainState`, the epochs
+    (`EpochLoop`) with their hooks (`hooks`), and the best network at the end.
 
     train / val: `SampleData` (copied once into float32 tensors; val None or empty: no early stopping);
     seed: initial weights and dropout (torch's RNG), data order (seed + 7919) and augmentation
@@ -420,7 +177,7 @@ class Trainer:
         init_state: dict[str, torch.Tensor] | None = None,
         progress: bool = False,
         device: str | torch.device | None = None,
-        resume_path: str | os.PathLike | None = None,
+        resume_path: str | os.PathLike[str] | None = None,
         resume_every_s: float = 60.0,
     ) -> None:
         self.net_cfg, self.cfg, self.seed, self.init_state = net_cfg, train_cfg, seed, init_state
@@ -437,25 +194,36 @@ class Trainer:
         try:
             self.tr, self.va = self._tensors()
             state = self._new_state()
-            self.fingerprint = None
-            if self.resume_path is not None:
-                self.fingerprint = _resume_fingerprint(
-                    self.tr, self.va, self.net_cfg, self.cfg, self.seed, self.init_state is not None
-                )
-                st = _load_resume_state(self.resume_path, self.fingerprint)
-                if st is not None:
-                    state.load_dict(st, self.dev)
-                    if self.progress:
-                        print(
-                            f"train: going on from epoch {state.epoch} ({self.resume_path})",
-                            file=sys.stderr,
-                            flush=True,
-                        )
-            resumed_from = state.epoch
-            self._run(state)
-            return self._result(state, resumed_from)
+            loop = EpochLoop(state, self.cfg.epochs, self._train_epoch, self.hooks(), started=self.t0)
+            loop.run()
+            return self._result(state, loop.resumed_from)
         finally:
             torch.set_num_threads(old_threads)
+
+    def hooks(self) -> list[Hook]:
+        """The loop's hooks, in their order (`detector.hooks`): best epoch and early stopping (with a
+        validation set), the resume file (with ``resume_path``), progress (with ``progress``)."""
+        hooks: list[Hook] = []
+        va = self.va
+        if va is not None:
+            hooks.append(
+                KeepBestEpoch(
+                    lambda m: _validate(m, va, self.net_cfg, self.cfg, self.dev),
+                    self.cfg.patience,
+                    self.cfg.min_epochs,
+                )
+            )
+        if self.resume_path is not None:
+            fingerprint = resume_fingerprint(
+                [None if d is None else (d.labels, d.targets, d.maps[::97]) for d in (self.tr, va)],
+                [self.cfg, self.net_cfg],
+                self.seed,
+                self.init_state is not None,
+            )
+            hooks.append(PeriodicStateSave(self.resume_path, fingerprint, self.dev, self.resume_every_s))
+        if self.progress:
+            hooks.append(ProgressReport(PROGRESS_FIELDS, desc="train", source=self.resume_path))
+        return hooks
 
     # --- set-up ---------------------------------------------------------------------------------------
 
@@ -501,7 +269,7 @@ class Trainer:
             model = model.to(memory_format=torch.channels_last)
         opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
         opt = opt_cls(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        self.class_weight = _class_weights(tr.labels, self.net_cfg.num_classes, cfg.class_weighting)
+        self.class_weight = class_weights(tr.labels, self.net_cfg.num_classes, cfg.class_weighting)
         if self.class_weight is not None:
             self.class_weight = self.class_weight.to(self.dev)
         gen = torch.Generator().manual_seed(self.seed + 7919)  # data order, independent of the init draws
@@ -510,41 +278,9 @@ class Trainer:
 
     # --- the epochs -----------------------------------------------------------------------------------
 
-    def _run(self, state: TrainState) -> None:
-        cfg = self.cfg
-        log_lines = self.progress and not sys.stderr.isatty()  # a log file gets one line per epoch instead
-        bar = None
-        if self.progress and not log_lines and not state.finished:
-            from tqdm import tqdm
-
-            bar = tqdm(total=cfg.epochs, initial=state.epoch, desc="train", unit="epoch")
-        last_save = time.perf_counter()
-        for epoch in range(state.epoch + 1, 0 if state.finished else cfg.epochs + 1):
-            state.epoch = epoch
-            loss = self._train_epoch(state)
-            if self.va is not None:
-                self._validate_epoch(state)
-            if bar is not None or log_lines:
-                self._report(state, loss, bar)
-            stop = (
-                self.va is not None
-                and cfg.patience > 0
-                and state.bad >= cfg.patience
-                and (epoch >= cfg.min_epochs)
-            )
-            if self.resume_path is not None and (
-                stop or epoch == cfg.epochs or time.perf_counter() - last_save >= self.resume_every_s
-            ):
-                state.finished = stop or epoch == cfg.epochs
-                self._save(state)
-                last_save = time.perf_counter()
-            if stop:
-                break
-        if bar is not None:
-            bar.close()
-
-    def _train_epoch(self, state: TrainState) -> float:
-        """One pass over the training set in the epoch's order -> the mean training loss."""
+    def _train_epoch(self, state: TrainState) -> None:
+        """One pass over the training set in the epoch's order; its mean loss and last rate go to the
+        history."""
         cfg, tr, dev = self.cfg, self.tr, self.dev
         model, opt = state.model, state.opt
         n, bs = len(tr), cfg.batch_size
@@ -584,43 +320,11 @@ class Trainer:
             run += float(loss.detach()) * len(b)
         state.hist["train_loss"].append(run / n)
         state.hist["lr"].append(float(opt.param_groups[0]["lr"]))  # the rate of the epoch's last step
-        return run / n
-
-    def _validate_epoch(self, state: TrainState) -> None:
-        v = _validate(state.model, self.va, self.cfg, self.cfg.channels_last, self.dev)
-        state.hist["val_loss"].append(v["loss"])
-        state.hist["val_accuracy"].append(v["accuracy"])
-        state.hist["val_mse"].append(v["mse"])
-        if v["loss"] < state.best - 1e-6:
-            state.best, state.best_epoch, state.bad = v["loss"], state.epoch, 0
-            state.best_state = copy.deepcopy(state.model.state_dict())
-        else:
-            state.bad += 1
-
-    def _report(self, state: TrainState, loss: float, bar: Any) -> None:
-        post = {"loss": f"{loss:.4f}"}
-        if self.va is not None:
-            post["val_acc"] = f"{state.hist['val_accuracy'][-1]:.3f}"
-            post["val_mse"] = f"{state.hist['val_mse'][-1]:.5f}"
-        if bar is not None:
-            bar.set_postfix(post)
-            bar.update(1)
-        else:
-            el = time.perf_counter() - self.t0
-            print(f"epoch {state.epoch}/{self.cfg.epochs} {post} {el:.0f} s", file=sys.stderr, flush=True)
-
-    def _save(self, state: TrainState) -> None:
-        elapsed = state.elapsed_before + time.perf_counter() - self.t0
-        _save_resume_state(self.resume_path, state.to_dict(self.fingerprint, elapsed, self.dev))
 
     def _result(self, state: TrainState, resumed_from: int) -> tuple[FrustumNet, dict[str, Any]]:
-        model = state.model
-        best_epoch = state.best_epoch
-        if state.best_state is not None:
-            model.load_state_dict(state.best_state)
-        else:
-            best_epoch = state.epoch
-        model = model.to(memory_format=torch.contiguous_format)
+        # `KeepBestEpoch` has loaded the best epoch's weights; without validation they are the last epoch's
+        best_epoch = state.best_epoch if state.best_state is not None else state.epoch
+        model = cast(FrustumNet, state.model).to(memory_format=torch.contiguous_format)
         model.to("cpu")
         model.eval()
         hist = state.hist
@@ -645,7 +349,7 @@ def train_network(
     init_state: dict[str, torch.Tensor] | None = None,
     progress: bool = False,
     device: str | torch.device | None = None,
-    resume_path: str | os.PathLike | None = None,
+    resume_path: str | os.PathLike[str] | None = None,
     resume_every_s: float = 60.0,
 ) -> tuple[FrustumNet, dict[str, Any]]:
     """Train one `FrustumNet` on `train`, early-stopping on `val` (if given).
@@ -663,103 +367,3 @@ def train_network(
     return Trainer(
         train, val, net_cfg, train_cfg, seed, init_state, progress, device, resume_path, resume_every_s
     ).fit()
-
-
-# ----------------------------------------------------------------------------------------------- ensembles
-
-ENSEMBLE_STRATEGIES = ("auto", "sequential", "processes")
-AUTO_PROCESS_MIN_SAMPLE_EPOCHS = 50_000
-
-
-def _member_worker(
-    tr: TensorData,
-    va: TensorData | None,
-    net_cfg: NetConfig,
-    train_cfg: NetTrainConfig,
-    seed: int,
-    device: str,
-    resume_path: str | None = None,
-) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    # Runs in a spawned process; one intra-op thread so that W workers use W cores without contention.
-    torch.set_num_threads(1)
-    cfg = NetTrainConfig(**{**asdict(train_cfg), "num_threads": 1})
-    model, hist = train_network(tr, va, net_cfg, cfg, seed=seed, device=device, resume_path=resume_path)
-    return {k: v.clone() for k, v in model.state_dict().items()}, hist
-
-
-def train_ensemble(
-    train: SampleData,
-    val: SampleData | None,
-    net_cfg: NetConfig,
-    train_cfg: NetTrainConfig,
-    members: int = 5,
-    seeds: Sequence[int] | None = None,
-    strategy: str = "auto",
-    workers: int = 0,
-    return_history: bool = False,
-    device: str | torch.device | None = None,
-    resume_dir: str | os.PathLike | None = None,
-) -> list[FrustumNet] | tuple[list[FrustumNet], list[dict[str, Any]]]:
-    """Train `members` networks that differ only in their seed (init weights, dropout, data order).
-
-    resume_dir: each member keeps its training state there (`member_seed<S>.state`, see `train_network`),
-    so a killed ensemble training keeps its finished members and goes on with the others where they
-    were; the caller deletes the folder once it has saved the members.
-
-    strategy: "sequential" (one after the other, torch's threads as set in `train_cfg`), "processes"
-    (`workers` spawned single-thread worker processes, each training whole members; the data are shared
-    through torch's shared memory, not copied), or "auto" (processes when >= 2 members, >= 2 CPU cores and
-    a member trains >= 50k sample-epochs, else sequential; see `benchmarks/bench_detector.py`).
-    seeds default to 0..members-1. device: as in `train_network`; on a GPU "auto" trains the members one
-    after the other (they share the one device).
-    """
-    if strategy not in ENSEMBLE_STRATEGIES:
-        raise ValueError(f"train_ensemble: strategy {strategy!r} not in {ENSEMBLE_STRATEGIES}")
-    seeds = list(range(members)) if seeds is None else list(seeds)
-    if len(seeds) != members:
-        raise ValueError(f"train_ensemble: {members} members but {len(seeds)} seeds")
-    ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    tr = to_tensors(train)
-    dev = device if isinstance(device, torch.device) else resolve_device(device)
-    if strategy == "auto" and dev.type != "cpu":
-        strategy = "sequential"
-    if strategy == "auto":
-        # Spawning a worker costs seconds (a fresh interpreter importing torch): measured in
-        # benchmarks/bench_detector.py, processes lose badly on small trainings, so they are used only
-        # when every member has real work (>= AUTO_PROCESS_MIN_SAMPLE_EPOCHS sample-epochs).
-        big = len(tr) * train_cfg.epochs >= AUTO_PROCESS_MIN_SAMPLE_EPOCHS
-        strategy = "processes" if members >= 2 and ncpu >= 2 and big else "sequential"
-    va = to_tensors(val, limit=train_cfg.val_max) if val is not None and len(val.labels) else None
-    models: list[FrustumNet] = []
-    hists: list[dict[str, Any]] = []
-    paths: list[str | None] = [None] * members
-    if resume_dir is not None:
-        os.makedirs(resume_dir, exist_ok=True)
-        paths = [os.path.join(resume_dir, f"member_seed{s}.state") for s in seeds]
-    if strategy == "sequential":
-        for s, rp in zip(seeds, paths):
-            m, h = train_network(tr, va, net_cfg, train_cfg, seed=s, device=dev, resume_path=rp)
-            models.append(m)
-            hists.append(h)
-    else:
-        import torch.multiprocessing as tmp
-
-        nw = workers if workers > 0 else min(members, ncpu)
-        tr.maps.share_memory_()
-        if va is not None:
-            va.maps.share_memory_()
-        from core.workers import process_pool
-
-        with process_pool(nw, tmp.get_context("spawn")) as ex:
-            futs = [
-                ex.submit(_member_worker, tr, va, net_cfg, train_cfg, s, str(dev), rp)
-                for s, rp in zip(seeds, paths)
-            ]
-            for f in futs:
-                state, h = f.result()
-                m = FrustumNet(net_cfg)
-                m.load_state_dict(state)
-                m.eval()
-                models.append(m)
-                hists.append(h)
-    return (models, hists) if return_history else models

@@ -187,11 +187,11 @@ def test_a_killed_ensemble_step_keeps_its_finished_members(tmp_path, opened, mon
     state sits in step_001.training/), ends as an uninterrupted run does, and removes the folder."""
     import os
 
-    import detector.train as dt
+    import detector.train_state as dt
     from active.loop import training_dir
 
     cfg = tiny_config(steps=1)
-    real_save = dt._save_resume_state
+    real_save = dt.save_resume_state
     seen = []
 
     class Killed(Exception):
@@ -203,7 +203,7 @@ def test_a_killed_ensemble_step_keeps_its_finished_members(tmp_path, opened, mon
             seen.append(path)
             raise Killed
 
-    monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+    monkeypatch.setattr(dt, "save_resume_state", save_then_die)
     run = ActiveRun(
         tmp_path / "run", "ensemble-entropy", 0, cfg, opened["pool"], opened["val"], opened["test"]
     )
@@ -213,7 +213,7 @@ def test_a_killed_ensemble_step_keeps_its_finished_members(tmp_path, opened, mon
     folder = training_dir(tmp_path / "run", "ensemble-entropy", 0, 1)
     assert [p.name for p in folder.iterdir()] == [os.path.basename(seen[0])]
     assert not training_dir(tmp_path / "run", "ensemble-entropy", 0, 0).exists()  # step 0: committed
-    monkeypatch.setattr(dt, "_save_resume_state", real_save)
+    monkeypatch.setattr(dt, "save_resume_state", real_save)
     again = ActiveRun(
         tmp_path / "run", "ensemble-entropy", 0, cfg, opened["pool"], opened["val"], opened["test"]
     )

@@ -11,9 +11,10 @@ import pytest
 import torch
 
 from detector.device import ENV, model_on, resolve_device, set_default_device
+from detector.ensemble import train_ensemble
 from detector.infer import deterministic_pass, mc_dropout_probs, predict
 from detector.model import NetConfig
-from detector.train import NetTrainConfig, TensorData, train_ensemble, train_network
+from detector.train import NetTrainConfig, TensorData, train_network
 
 HAS_CUDA = torch.cuda.is_available()
 needs_cuda = pytest.mark.skipif(not HAS_CUDA, reason="no CUDA GPU")
@@ -142,7 +143,7 @@ def test_mc_dropout_trunk_cache_equals_naive_passes_on_the_gpu() -> None:
 @needs_cuda
 def test_an_ensemble_on_the_gpu_trains_its_members_in_turn() -> None:
     tc = NetTrainConfig(epochs=1, patience=0)
-    models = train_ensemble(_data(), None, _net(), tc, members=2, strategy="auto", device="cuda")
+    models = train_ensemble(_data(), None, _net(), tc, members=2, strategy="auto", device="cuda").models
     assert len(models) == 2
     assert not torch.equal(models[0].box_out.weight, models[1].box_out.weight)
 
@@ -150,14 +151,14 @@ def test_an_ensemble_on_the_gpu_trains_its_members_in_turn() -> None:
 @needs_cuda
 def test_a_killed_gpu_training_resumes_to_the_uninterrupted_network(tmp_path, monkeypatch) -> None:
     """The resume state on a GPU: the CUDA generator (dropout) is saved and restored with the rest."""
-    import detector.train as dt
+    import detector.train_state as dt
 
     monkeypatch.setattr(torch.backends.cudnn, "deterministic", True)
     monkeypatch.setattr(torch.backends.cudnn, "benchmark", False)
     tc = NetTrainConfig(epochs=5, batch_size=32, patience=0, lr_schedule="cosine")
     ref, ref_hist = train_network(_data(), _data(48, seed=1), _net(), tc, seed=0, device="cuda")
     state = tmp_path / "state.pt"
-    real_save = dt._save_resume_state
+    real_save = dt.save_resume_state
 
     class Killed(Exception):
         pass
@@ -167,11 +168,11 @@ def test_a_killed_gpu_training_resumes_to_the_uninterrupted_network(tmp_path, mo
         if st["epoch"] == 2:
             raise Killed
 
-    monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+    monkeypatch.setattr(dt, "save_resume_state", save_then_die)
     with pytest.raises(Killed):
         train_network(_data(), _data(48, seed=1), _net(), tc, seed=0, device="cuda", resume_path=state,
                       resume_every_s=0)  # fmt: skip
-    monkeypatch.setattr(dt, "_save_resume_state", real_save)
+    monkeypatch.setattr(dt, "save_resume_state", real_save)
     model, hist = train_network(
         _data(), _data(48, seed=1), _net(), tc, seed=0, device="cuda", resume_path=state
     )

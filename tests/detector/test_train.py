@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 import torch
 
+from detector.ensemble import train_ensemble
 from detector.infer import predict
+from detector.losses import detection_loss
 from detector.model import NetConfig
-from detector.train import NetTrainConfig, detection_loss, train_ensemble, train_network
+from detector.train import NetTrainConfig, train_network
 
 
 def test_overfits_a_tiny_store(tiny_stores, tiny):
@@ -130,8 +132,8 @@ def test_ensemble_processes_match_sequential(tiny):
     maps, labels, targets = tiny.make(20)
     data = tiny.Data(maps, labels, targets)
     cfg, tc = NetConfig(size=tiny.size), NetTrainConfig(epochs=1, batch_size=10, num_threads=1)
-    seq = train_ensemble(data, data, cfg, tc, members=2, seeds=[1, 2], strategy="sequential")
-    par = train_ensemble(data, data, cfg, tc, members=2, seeds=[1, 2], strategy="processes", workers=2)
+    seq = train_ensemble(data, data, cfg, tc, members=2, seeds=[1, 2], strategy="sequential").models
+    par = train_ensemble(data, data, cfg, tc, members=2, seeds=[1, 2], strategy="processes", workers=2).models
     assert len(seq) == len(par) == 2
     for a, b in zip(seq, par):
         sa, sb = a.state_dict(), b.state_dict()
@@ -183,7 +185,7 @@ def test_box_bias_init_starts_at_the_mean_target(tiny):
 
 
 def test_intensity_augmentation_touches_only_returns_and_stays_in_range():
-    from detector.train import augment_intensity
+    from detector.train_data import augment_intensity
 
     g = torch.Generator().manual_seed(0)
     maps = torch.zeros(64, 2, 8, 8)
@@ -237,12 +239,12 @@ def _resumable_setup(tiny):
 
 
 def test_killed_training_resumes_to_the_uninterrupted_network(tiny, tmp_path, monkeypatch):
-    import detector.train as dt
+    import detector.train_state as dt
 
     data, val, cfg, tc = _resumable_setup(tiny)
     ref, ref_hist = train_network(data, val, cfg, tc, seed=3)
     state = tmp_path / "state.pt"
-    real_save = dt._save_resume_state
+    real_save = dt.save_resume_state
     saves = []
 
     def save_then_die(path, st):
@@ -251,11 +253,11 @@ def test_killed_training_resumes_to_the_uninterrupted_network(tiny, tmp_path, mo
         if st["epoch"] == 3:
             raise _Killed  # as if the process were killed right after this save
 
-    monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+    monkeypatch.setattr(dt, "save_resume_state", save_then_die)
     with pytest.raises(_Killed):
         train_network(data, val, cfg, tc, seed=3, resume_path=state, resume_every_s=0)
     assert saves == [1, 2, 3]
-    monkeypatch.setattr(dt, "_save_resume_state", real_save)
+    monkeypatch.setattr(dt, "save_resume_state", real_save)
     model, hist = train_network(data, val, cfg, tc, seed=3, resume_path=state, resume_every_s=0)
     assert hist["resumed_from_epoch"] == 3 and ref_hist["resumed_from_epoch"] == 0
     for k, v in ref.state_dict().items():
@@ -289,32 +291,32 @@ def test_a_state_of_other_settings_is_not_resumed(tiny, tmp_path):
 
 @pytest.mark.parametrize("strategy", ["sequential", "processes"])
 def test_killed_ensemble_keeps_its_finished_members(tiny, tmp_path, monkeypatch, strategy):
-    import detector.train as dt
+    import detector.train_state as dt
 
     data, val, cfg, tc = _resumable_setup(tiny)
     tc = dataclasses.replace(tc, epochs=3)
-    kw = dict(members=3, seeds=[5, 6, 7], return_history=True)
-    ref, _ = train_ensemble(data, val, cfg, tc, strategy="sequential", **kw)
+    kw = dict(members=3, seeds=[5, 6, 7])
+    ref = train_ensemble(data, val, cfg, tc, strategy="sequential", **kw).models
     folder = tmp_path / "members"
     if strategy == "sequential":  # killed in-process right after the second member's last save
-        real_save = dt._save_resume_state
+        real_save = dt.save_resume_state
 
         def save_then_die(path, st):
             real_save(path, st)
             if st["finished"] and str(path).endswith("member_seed6.state"):
                 raise _Killed
 
-        monkeypatch.setattr(dt, "_save_resume_state", save_then_die)
+        monkeypatch.setattr(dt, "save_resume_state", save_then_die)
         with pytest.raises(_Killed):
             train_ensemble(data, val, cfg, tc, strategy="sequential", resume_dir=folder, **kw)
-        monkeypatch.setattr(dt, "_save_resume_state", real_save)
+        monkeypatch.setattr(dt, "save_resume_state", real_save)
         assert sorted(p.name for p in folder.iterdir()) == ["member_seed5.state", "member_seed6.state"]
     else:  # the workers write the states too: trained once, asked again
         train_ensemble(data, val, cfg, tc, strategy="processes", workers=2, resume_dir=folder, **kw)
         assert len(list(folder.iterdir())) == 3
-    models, hists = train_ensemble(data, val, cfg, tc, strategy="sequential", resume_dir=folder, **kw)
-    went_on = [h["resumed_from_epoch"] for h in hists]
+    fitted = train_ensemble(data, val, cfg, tc, strategy="sequential", resume_dir=folder, **kw)
+    went_on = [h["resumed_from_epoch"] for h in fitted.histories]
     assert went_on == ([3, 3, 0] if strategy == "sequential" else [3, 3, 3])
-    for a, b in zip(ref, models):
+    for a, b in zip(ref, fitted.models):
         for k, v in a.state_dict().items():
             assert torch.equal(v, b.state_dict()[k]), k
