@@ -112,3 +112,36 @@ def test_an_import_against_the_rule_is_found(module: str, source: str) -> None:
 )
 def test_imports_along_the_rule_pass(module: str, source: str) -> None:
     assert violations(source, module) == []
+
+
+#: the training machinery every trainer shares (the epoch loop, its hooks, the state file) ...
+SHARED_TRAINING = ("detector.train_loop", "detector.hooks", "detector.train_state")
+#: ... knows no particular network, its data or its loss
+NETWORK_TRAINING = (
+    "detector.model",
+    "detector.train",
+    "detector.ensemble",
+    "detector.losses",
+    "detector.train_data",
+)
+
+
+def _imports_of(module: str) -> list[str]:
+    path = REPO / (module.replace(".", "/") + ".py")
+    return [name for _, name in imported_modules(path.read_text(), module)]
+
+
+def test_the_shared_training_modules_import_no_network_training() -> None:
+    bad = [
+        f"{module} imports {name}"
+        for module in SHARED_TRAINING
+        for name in _imports_of(module)
+        if any(name == n or name.startswith(n + ".") for n in NETWORK_TRAINING)
+    ]
+    assert not bad, "the epoch loop and its hooks serve every trainer:\n" + "\n".join(bad)
+
+
+def test_one_network_training_does_not_import_the_ensembles() -> None:
+    # detector.ensemble builds on detector.train, never the other way round
+    assert not [n for n in _imports_of("detector.train") if n.startswith("detector.ensemble")]
+    assert "detector.train" in _imports_of("detector.ensemble")
