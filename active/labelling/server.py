@@ -125,7 +125,7 @@ async def read_body(request: Any, limit: int) -> bytes:
     if declared is not None and not (declared.isascii() and declared.isdigit() and len(declared) <= 15):
         raise Refused("Content-Length is not a number of bytes")
     if declared is not None and int(declared) > limit:
-        raise Refused(f"the body has {int(declared)} bytes, more than the {limit} allowed", 413)
+        raise Refused(f"the body has {int(declared)} bytes, more than the {limit} bytes allowed", 413)
     chunks, size = [], 0
     try:
         async for chunk in request.stream():
