@@ -198,7 +198,7 @@ def pooled_reliability(
     for led in run.ledgers.get(strategy, []):
         labels = led.test_labels
         p = estimator_probs(led, step) if labels is not None else None
-        if p is None:
+        if p is None or labels is None:
             continue
         c, k = points(p, labels, mode)
         confs.append(c)

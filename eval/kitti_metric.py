@@ -41,12 +41,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numba import njit
+from numpy.typing import DTypeLike
 
 from kitti.box_iou import pair_iou
 from kitti.errors import KittiFormatError
@@ -125,11 +126,8 @@ def read_results(path: str | Path) -> Labels:
         lineno = next(i for i, raw in enumerate(path.read_text().splitlines(), 1) if raw.split())
         raise KittiFormatError(path, "result line has 15 fields, expected 16 (the last the score)", lineno)
     if det.score is None:
-        det = Labels(*(getattr(det, f) for f in _FIELDS), score=np.zeros(0), dontcare=det.dontcare)
+        det = replace(det, score=np.zeros(0))  # an empty result file
     return det
-
-
-_FIELDS = ("type", "truncation", "occlusion", "alpha", "box2d", "hwl", "location", "rotation_y")
 
 
 # --- the devkit's per-frame statistics, compiled ------------------------------------------------------
@@ -328,7 +326,7 @@ class _Flat:
 def _flatten(sets: Sequence[Labels]) -> tuple[_Flat, np.ndarray, np.ndarray]:
     """(boxes, dontcare (K,4), dontcare frame index (K,)) of the frames' labels or results."""
 
-    def cat(name: str, empty_shape: tuple[int, ...], dtype: Any = np.float64) -> np.ndarray:
+    def cat(name: str, empty_shape: tuple[int, ...], dtype: DTypeLike = np.float64) -> np.ndarray:
         parts = [np.asarray(getattr(s, name)) for s in sets]
         return np.concatenate(parts).astype(dtype) if parts else np.zeros(empty_shape, dtype)
 

@@ -133,7 +133,7 @@ def mean_curve_at(
     for led in run.ledgers.get(strategy, []):
         labels = led.test_labels
         p = estimator_probs(led, step) if labels is not None else None
-        if p is not None:
+        if p is not None and labels is not None:
             curves.append(sparsification_from_probs(p, labels, fractions))
     if not curves:
         return None

@@ -38,7 +38,8 @@ class Labels:
     location: np.ndarray
     rotation_y: np.ndarray
     score: np.ndarray | None = None
-    dontcare: np.ndarray | None = None
+    # None (no DontCare regions) becomes a (0, 4) array in __post_init__: the attribute is never None
+    dontcare: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         n = len(np.asarray(self.type))

@@ -33,7 +33,8 @@ class ProposalSource(Protocol):
     are dropped by the source (never returned with id -1).
     """
 
-    name: str
+    @property
+    def name(self) -> str: ...  # an attribute (or a frozen dataclass field) does
 
     def propose(self, frame: Frame) -> Boxes2D: ...
 

@@ -399,7 +399,8 @@ class DnnSource:
         # so a model wanting RGB gets it as is, one wanting BGR gets the channels reversed.
         if not card.swap_rb:
             img = img[:, :, ::-1]
-        blob = cv2.dnn.blobFromImage(img, card.scale, None, card.mean, swapRB=False, crop=False)
+        # size None: the image's own (OpenCV's stubs allow only a sequence)
+        blob = cv2.dnn.blobFromImage(img, card.scale, None, card.mean, swapRB=False, crop=False)  # type: ignore[call-overload]
         return blob, t
 
     def forward(self, blob: np.ndarray) -> list[np.ndarray]:
@@ -439,8 +440,8 @@ def postprocess(
     for p in np.unique(paper):
         idx = np.nonzero(paper == p)[0]
         xywh = np.concatenate([xyxy[idx, :2], xyxy[idx, 2:] - xyxy[idx, :2]], axis=1)
-        sel = cv2.dnn.NMSBoxes(xywh.tolist(), scores[idx].tolist(), card.score_threshold, card.nms_threshold)
-        chosen.append(idx[np.asarray(sel, dtype=np.int64).reshape(-1)])
+        kept = cv2.dnn.NMSBoxes(xywh.tolist(), scores[idx].tolist(), card.score_threshold, card.nms_threshold)
+        chosen.append(idx[np.asarray(kept, dtype=np.int64).reshape(-1)])
     sel = np.concatenate(chosen) if chosen else np.zeros(0, np.int64)
     sel = sel[np.argsort(-scores[sel], kind="stable")][: card.max_detections]
     return Boxes2D(xyxy[sel], scores[sel], paper[sel])

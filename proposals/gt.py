@@ -86,7 +86,7 @@ def _parse_jitter(value: str) -> float:
 
 def make_gt_source(arg: str | None = None, **kw) -> GroundTruthSource:
     """Factory of ``gt[:jitter=..,seed=..,min_height=..]``; kw (same names) override the spec."""
-    opts: dict[str, object] = dict(parse_options(arg, f"gt:{arg}"))
+    opts: dict[str, str | float] = dict(parse_options(arg, f"gt:{arg}"))
     opts.update(kw)
     unknown = set(opts) - {"jitter", "seed", "min_height"}
     if unknown:

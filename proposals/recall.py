@@ -27,6 +27,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from kitti import DIFFICULTY_NAMES, PAPER_CLASSES, Boxes2D, Labels
 
@@ -83,7 +84,10 @@ class RecallAccumulator:
 
     def result(self, source: str = "", split: str = "") -> dict:
         """The recall document (see the module docstring)."""
-        cat = lambda xs, dt=np.float64: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)  # noqa: E731
+
+        def cat(xs: list[np.ndarray], dt: DTypeLike = np.float64) -> np.ndarray:
+            return np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt)
+
         g_cls, g_diff = cat(self.gt_class, np.int64), cat(self.gt_difficulty, np.int64)
         g_best, g_same = cat(self.gt_best), cat(self.gt_best_same)
         g_type = np.concatenate(self.gt_type) if self.gt_type else np.zeros(0, object)

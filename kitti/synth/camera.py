@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import cast
 
 import numpy as np
 
@@ -204,7 +205,7 @@ _LUT = _tone_lut()
 
 def _ipow(x: np.ndarray, k: int) -> np.ndarray:
     """x ** k for a positive integer k by repeated squaring (numpy's pow is slow for big arrays)."""
-    out = None
+    out: np.ndarray | None = None
     base = x
     while k:
         if k & 1:
@@ -212,7 +213,7 @@ def _ipow(x: np.ndarray, k: int) -> np.ndarray:
         k >>= 1
         if k:
             base = base * base
-    return out
+    return cast(np.ndarray, out)  # set by the first bit of k (k > 0)
 
 
 def sky_colour(light: Lighting, d_W: np.ndarray, rng_seed: int, clouds: bool = True) -> np.ndarray:

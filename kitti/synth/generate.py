@@ -12,6 +12,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from kitti.synth.camera import IMAGE_SIZE, frames, render, transform
 from kitti.synth.labels import LabelRules, derive_labels
 from kitti.synth.lidar import LidarConfig, scan
 from kitti.synth.scene import SceneLayout, sample_layout
+
+if TYPE_CHECKING:
+    from multiprocessing.context import BaseContext
 
 SUBDIRS = ("calib", "image_2", "label_2", "velodyne")
 
@@ -308,6 +312,7 @@ def generate_dataset(
 
             # forkserver: workers start from a clean process (no inherited Open3D/TBB thread state)
             # that has already imported the generator, so a start costs little
+            ctx: BaseContext
             if "forkserver" in mp.get_all_start_methods():
                 ctx = mp.get_context("forkserver")
                 ctx.set_forkserver_preload(["kitti.synth.generate", "kitti.synth.kernels", "open3d", "cv2"])

@@ -120,7 +120,7 @@ def ground_surface(road: Road, p: np.ndarray, seed: int, want_albedo: bool = Tru
         fine = cell_noise(po[:, 0], po[:, 1], 0.0, 0.07, seed + 1)
         r_off = {"pavement": 0.30, "grass": 0.34}.get(road.ground, 0.3)
         refl[off] = r_off * (0.8 + 0.4 * fine)
-        if want_albedo:
+        if albedo is not None:
             lo = value_noise2(po[:, 0], po[:, 1], 3.0, seed)
             if road.ground == "pavement":
                 tile = cell_noise(po[:, 0], po[:, 1], 0.0, 0.5, seed + 2)
@@ -190,7 +190,7 @@ def ground_surface(road: Road, p: np.ndarray, seed: int, want_albedo: bool = Tru
                 rf = np.where(rail, 0.5, rf)
                 if want_albedo:
                     a[rail] = np.array([0.30, 0.29, 0.28], np.float32)
-        if want_albedo:
+        if albedo is not None:
             albedo[on_road] = a
         refl[on_road] = rf
     if median.any():
@@ -207,7 +207,7 @@ def ground_surface(road: Road, p: np.ndarray, seed: int, want_albedo: bool = Tru
                 rail = np.abs(tm - (tc + o)) < 0.04
                 a[rail] = np.array([0.35, 0.34, 0.33], np.float32)
                 rf[rail] = 0.55
-        if want_albedo:
+        if albedo is not None:
             albedo[median] = a
         refl[median] = rf
     return albedo, refl, gloss

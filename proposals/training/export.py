@@ -15,7 +15,7 @@ def export_onnx(net, cfg: DetConfig, path: Path) -> None:
     w, h = cfg.input_size
     torch.onnx.export(
         export_module(net),
-        torch.zeros(1, 3, h, w),
+        (torch.zeros(1, 3, h, w),),
         str(path),
         dynamo=False,
         input_names=["images"],

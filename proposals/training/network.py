@@ -33,6 +33,7 @@ def build_net(cfg: DetConfig):
             self.head = nn.Sequential(cbr(n, n), cbr(n, n))
             self.heat = nn.Conv2d(n, len(cfg.classes), 1)
             self.box = nn.Conv2d(n, 4, 1)
+            assert self.heat.bias is not None and self.box.bias is not None  # Conv2d's default bias=True
             nn.init.constant_(self.heat.bias, -2.19)  # CenterNet: prior 0.1
             nn.init.constant_(self.box.bias, 1.0)  # distances ~ 4 * e px at the start
             nn.init.normal_(self.box.weight, std=0.01)
