@@ -15,12 +15,20 @@ import torch
 
 
 class SampleData(Protocol):
-    """What training needs from a sample store (see `frustum.store.SampleStore`)."""
+    """What training needs from a sample store (see `frustum.store.SampleStore`). Read-only members: a
+    frozen dataclass's fields and a store's properties do."""
 
-    maps: Any  # (N, 2, S, S) float16/float32 array-like
-    labels: Any  # (N,) int
-    targets: Any  # (N, 4) float
-    background: int | None
+    @property
+    def maps(self) -> Any: ...  # (N, 2, S, S) float16/float32, a numpy array (memmap) or a tensor
+
+    @property
+    def labels(self) -> np.ndarray | torch.Tensor: ...  # (N,) int
+
+    @property
+    def targets(self) -> np.ndarray | torch.Tensor: ...  # (N, 4) float
+
+    @property
+    def background(self) -> int | None: ...
 
 
 @dataclass
