@@ -23,13 +23,19 @@ import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from core.registry import Registry
 from detector.infer import deterministic_pass, mc_dropout_probs
+
+if TYPE_CHECKING:
+    from detector.model import FrustumNet, NetConfig
+    from detector.train import NetTrainConfig
+    from detector.train_data import SampleData
+    from frustum.maps import MapRows
 
 
 def file_sha256(path: str | Path) -> str:
@@ -66,9 +72,9 @@ class Estimator:
     net_cfg: `detector.model.NetConfig`; train_cfg: `detector.train.NetTrainConfig`.
     """
 
-    net_cfg: Any
-    train_cfg: Any
-    models: list[Any] = field(default_factory=list)
+    net_cfg: NetConfig
+    train_cfg: NetTrainConfig
+    models: list[FrustumNet] = field(default_factory=list)
     kind: str = "base"
 
     @property
@@ -80,8 +86,8 @@ class Estimator:
 
     def fit(
         self,
-        train: Any,
-        val: Any,
+        train: SampleData,
+        val: SampleData | None,
         seed: int,
         init_states: Sequence[dict] | None = None,
         resume_dir: str | Path | None = None,
@@ -105,14 +111,14 @@ class Estimator:
             hists.append(h)
         return {"histories": hists}
 
-    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+    def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
         raise NotImplementedError
 
-    def predict_fair(self, maps: Any) -> tuple[np.ndarray, np.ndarray]:
+    def predict_fair(self, maps: MapRows) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
         return deterministic_pass(self.models[0], maps)
 
-    def predict(self, maps: Any, seed: int = 0) -> Prediction:
+    def predict(self, maps: MapRows, seed: int = 0) -> Prediction:
         fp, fb = self.predict_fair(maps)
         return Prediction(fp, fb, self.predict_samples(maps, seed=seed))
 
@@ -154,10 +160,10 @@ class Estimator:
 class SoftmaxEstimator(Estimator):
     """One network; S = 1 (its softmax)."""
 
-    def __init__(self, net_cfg: Any, train_cfg: Any, **_: Any) -> None:
+    def __init__(self, net_cfg: NetConfig, train_cfg: NetTrainConfig, **_: Any) -> None:
         super().__init__(net_cfg, train_cfg, kind="softmax")
 
-    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+    def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
         self._check_fitted()
         return deterministic_pass(self.models[0], maps)[0][:, :, None]
 
@@ -165,7 +171,7 @@ class SoftmaxEstimator(Estimator):
 class MCDropoutEstimator(Estimator):
     """One network; S = T dropout passes of the head on a cached trunk (rate = the network's dropout)."""
 
-    def __init__(self, net_cfg: Any, train_cfg: Any, mc_samples: int = 20, **_: Any) -> None:
+    def __init__(self, net_cfg: NetConfig, train_cfg: NetTrainConfig, mc_samples: int = 20, **_: Any) -> None:
         super().__init__(net_cfg, train_cfg, kind="mc")
         if mc_samples < 2:
             raise ValueError(f"MC-dropout needs mc_samples >= 2, got {mc_samples}")
@@ -173,7 +179,7 @@ class MCDropoutEstimator(Estimator):
             raise ValueError("MC-dropout needs a network with dropout > 0")
         self.T = int(mc_samples)
 
-    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+    def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
         self._check_fitted()
         return mc_dropout_probs(self.models[0], maps, self.T, seed=seed)
 
@@ -183,8 +189,8 @@ class EnsembleEstimator(Estimator):
 
     def __init__(
         self,
-        net_cfg: Any,
-        train_cfg: Any,
+        net_cfg: NetConfig,
+        train_cfg: NetTrainConfig,
         ensemble_members: int = 5,
         ensemble_strategy: str = "auto",
         **_: Any,
@@ -201,8 +207,8 @@ class EnsembleEstimator(Estimator):
 
     def fit(
         self,
-        train: Any,
-        val: Any,
+        train: SampleData,
+        val: SampleData | None,
         seed: int,
         init_states: Sequence[dict] | None = None,
         resume_dir: str | Path | None = None,
@@ -224,15 +230,15 @@ class EnsembleEstimator(Estimator):
         self.models = list(fitted.models)
         return {"histories": fitted.histories}
 
-    def _members(self, maps: Any) -> tuple[np.ndarray, np.ndarray]:
+    def _members(self, maps: MapRows) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
         outs = [deterministic_pass(m, maps) for m in self.models]
         return np.stack([o[0] for o in outs], axis=2), np.stack([o[1] for o in outs], axis=2)
 
-    def predict_samples(self, maps: Any, seed: int = 0) -> np.ndarray:
+    def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
         return self._members(maps)[0]
 
-    def predict(self, maps: Any, seed: int = 0) -> Prediction:
+    def predict(self, maps: MapRows, seed: int = 0) -> Prediction:
         probs, boxes = self._members(maps)
         return Prediction(
             probs[:, :, 0],
@@ -251,6 +257,6 @@ ESTIMATORS.register("mc", MCDropoutEstimator)
 ESTIMATORS.register("ensemble", EnsembleEstimator)
 
 
-def build_estimator(name: str, net_cfg: Any, train_cfg: Any, **options: Any) -> Estimator:
+def build_estimator(name: str, net_cfg: NetConfig, train_cfg: NetTrainConfig, **options: Any) -> Estimator:
     """An untrained estimator ``name`` (registry) with ``options`` (mc_samples, ensemble_members, ...)."""
     return ESTIMATORS.get(name)(net_cfg, train_cfg, **options)
