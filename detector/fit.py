@@ -14,7 +14,12 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from detector.model import FrustumNet, NetConfig
+    from detector.train import NetTrainConfig
+    from frustum.store import SampleStore
 
 
 def profile_sections(profile: str | None, overrides: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -44,7 +49,7 @@ def profile_sections(profile: str | None, overrides: Sequence[str]) -> dict[str,
     return data
 
 
-def check_compatible(stores: dict[str, Any]) -> None:
+def check_compatible(stores: dict[str, SampleStore]) -> None:
     """ValueError naming the first store whose classes or map size differ from the first one's."""
     ref_name, ref = next(iter(stores.items()))
     for name, s in stores.items():
@@ -67,17 +72,17 @@ class FitResult:
     metrics: `detector.metrics.evaluate` of the deterministic pass on the test store (with the distance
     breakdown by range)."""
 
-    model: Any
+    model: FrustumNet
     history: dict[str, Any]
     metrics: dict[str, Any]
 
 
 def fit_and_evaluate(
-    train: Any,
-    val: Any,
-    test: Any,
-    net_cfg: Any,
-    train_cfg: Any,
+    train: SampleStore,
+    val: SampleStore | None,
+    test: SampleStore,
+    net_cfg: NetConfig,
+    train_cfg: NetTrainConfig,
     seed: int,
     progress: bool = False,
     resume_path: str | os.PathLike | None = None,
@@ -125,7 +130,9 @@ def fit_and_evaluate(
     return FitResult(model, hist, metrics)
 
 
-def fitted_meta(train: Any, result: FitResult, train_store: Any, seed: int) -> dict[str, Any]:
+def fitted_meta(
+    train: SampleStore, result: FitResult, train_store: str | Path | list[str], seed: int
+) -> dict[str, Any]:
     """The checkpoint meta of a fitted network. train: its training store; train_store: what to record
     as its source (a path, or the list of them)."""
     return {
@@ -148,7 +155,12 @@ def fitted_meta(train: Any, result: FitResult, train_store: Any, seed: int) -> d
 
 
 def save_fitted(
-    path: str | Path, result: FitResult, net_cfg: Any, train: Any, train_store: Any, seed: int
+    path: str | Path,
+    result: FitResult,
+    net_cfg: NetConfig,
+    train: SampleStore,
+    train_store: str | Path | list[str],
+    seed: int,
 ) -> None:
     """Write the fitted network's checkpoint (atomically) with `fitted_meta`."""
     from detector.checkpoint import save_checkpoint
