@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -244,7 +245,7 @@ def train_box_stage(
     cfg: BoxTrainConfig,
     resume_path: str | Path | None = None,
     progress: bool = True,
-    log: Any = print,
+    log: Callable[[str], None] = print,
 ) -> tuple[BoxNet, dict[str, Any]]:
     """Train a `BoxNet` on `train` (its class templates measured there) -> (the epoch with the lowest
     validation loss, or the last without `val`, in eval mode; history: one dict a epoch with the training
