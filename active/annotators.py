@@ -15,6 +15,7 @@ the **velodyne origin** to the 3D box centroid (the store's convention).
 from __future__ import annotations
 
 import csv
+import io
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -22,8 +23,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-import io
-from core.io import refuse_links_below, write_text
+
+from core.io import refuse_links_below, remove_stale_temporaries, write_atomic, write_text
 
 
 ANSWER_COLUMNS = ("sample", "class", "w", "l", "h", "d", "kitti_label")
@@ -70,7 +71,18 @@ class SimulatedAnnotator:
 # --- the file annotator ---------------------------------------------------------------------------------
 
 
-def _map_png(m: np.ndarray, path: Path, scale: int) -> None:
+def _write_png(path: Path, img: np.ndarray, within: Path) -> None:
+    """Write a BGR image as PNG through `core.io` (atomic, never through a link below `within`)."""
+    import cv2
+
+    def write(tmp: Path) -> None:
+        if not cv2.imwrite(str(tmp), img):
+            raise ValueError(f"{path}: the image could not be written")
+
+    write_atomic(path, write, within=within)
+
+
+def _map_png(m: np.ndarray, path: Path, scale: int, within: Path) -> None:
     import cv2
 
     img = np.clip(np.asarray(m, dtype=np.float32), 0.0, 1.0)
@@ -79,7 +91,7 @@ def _map_png(m: np.ndarray, path: Path, scale: int) -> None:
         img8 = cv2.resize(img8, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     colour = cv2.applyColorMap(img8, cv2.COLORMAP_JET)
     colour[img8 == 0] = 0  # empty pixels stay black: the maps are sparse
-    cv2.imwrite(str(path), colour)
+    _write_png(path, colour, within)
 
 
 def crop_with_box(
@@ -104,10 +116,8 @@ def crop_with_box(
     return crop, (float(cx1), float(cy1), float(f))
 
 
-def _crop_png(image_rgb: np.ndarray, box: Sequence[float], path: Path, margin: float = 0.5) -> None:
-    import cv2
-
-    cv2.imwrite(str(path), crop_with_box(image_rgb, box, margin)[0])
+def _crop_png(image_rgb: np.ndarray, box: Sequence[float], path: Path, within: Path) -> None:
+    _write_png(path, crop_with_box(image_rgb, box)[0], within)
 
 
 def location_on_ray(calib: Any, u: float, v: float, d: float, h: float) -> np.ndarray:
@@ -147,25 +157,25 @@ def label_template(pool: Any, sample: int, calib: Any, kitti_type: str = "Car") 
 
 
 def _kitti_sample_files(out: Path, s: int, fid: str, pool: Any, ds: Any, has_points: bool) -> dict[str, str]:
-    """Sample s as a KITTI frame of the export (`export_batch`): its files, relative to `out`."""
+    """Sample s as a KITTI frame of the export (`export_batch`): its files, relative to `out`. A frame
+    without its calibration or image is exported without them; a damaged one is an error naming it."""
     import shutil
 
     from kitti import write_calib, write_velodyne
 
     files = {"points": "", "calib": "", "image": "", "template": ""}
     if has_points:
-        write_velodyne(out / "velodyne" / f"{s}.bin", pool.frustum_points(s))
+        points = pool.frustum_points(s)
+        write_atomic(out / "velodyne" / f"{s}.bin", lambda tmp: write_velodyne(tmp, points), within=out)
         files["points"] = f"velodyne/{s}.bin"
-    if ds is None:
+    if ds is None or not ds.path("calib", fid).is_file():
         return files
-    try:
-        calib = ds.calib(fid)
-    except (FileNotFoundError, ValueError):
-        return files
-    write_calib(out / "calib" / f"{s}.txt", calib)
+    calib = ds.calib(fid)
+    write_atomic(out / "calib" / f"{s}.txt", lambda tmp: write_calib(tmp, calib), within=out)
     files["calib"] = f"calib/{s}.txt"
-    if ds.path("image_2", fid).is_file():
-        shutil.copyfile(ds.path("image_2", fid), out / "image_2" / f"{s}.png")
+    image = ds.path("image_2", fid)
+    if image.is_file():
+        write_atomic(out / "image_2" / f"{s}.png", lambda tmp: shutil.copyfile(image, tmp), within=out)
         files["image"] = f"image_2/{s}.png"
     line = label_template(pool, s, calib)
     write_text(out / "label_2" / f"{s}.txt", line + "\n", within=out)
@@ -194,8 +204,15 @@ def export_batch(
     frame; where the pool keeps points), ``calib/<sample>.txt`` and ``image_2/<sample>.png`` (the frame's
     calibration and image) and ``label_2/<sample>.txt`` (one `label_template` line: a guess to correct).
     The corrected ``label_2`` folder is read back by `read_answers` (unedited templates are refused).
+
+    Kill safe: every file is written atomically through `core.io`, ``answers.csv`` last (the export is
+    complete once it is there), and the same export again after ``kill -9`` first removes the temporary
+    files the killed one left: the folder then holds what an uninterrupted export writes.
     """
     out = Path(out_dir)
+    if out.is_dir():
+        refuse_links_below(out)  # a link planted in an earlier export is never written through
+        remove_stale_temporaries(out)
     (out / "crops").mkdir(parents=True, exist_ok=True)
     (out / "maps").mkdir(parents=True, exist_ok=True)
     table = pool.table
@@ -216,17 +233,14 @@ def export_batch(
         box = [float(r["x1"]), float(r["y1"]), float(r["x2"]), float(r["y2"])]
         maps = np.asarray(pool.maps[s], dtype=np.float32)
         depth_png, inten_png = out / "maps" / f"{s}_depth.png", out / "maps" / f"{s}_intensity.png"
-        _map_png(maps[0], depth_png, scale)
-        _map_png(maps[1], inten_png, scale)
+        _map_png(maps[0], depth_png, scale, out)
+        _map_png(maps[1], inten_png, scale, out)
         crop = ""
-        if ds is not None:
-            try:
-                if fid not in images:
-                    images = {fid: ds.image(fid)}  # one frame cached: batches are not sorted by frame
-                _crop_png(images[fid], box, out / "crops" / f"{s}.png")
-                crop = f"crops/{s}.png"
-            except (FileNotFoundError, ValueError):
-                crop = ""
+        if ds is not None and ds.path("image_2", fid).is_file():  # a damaged image: an error naming it
+            if fid not in images:
+                images = {fid: ds.image(fid)}  # one frame cached: batches are not sorted by frame
+            _crop_png(images[fid], box, out / "crops" / f"{s}.png", out)
+            crop = f"crops/{s}.png"
         kitti_files = _kitti_sample_files(out, s, fid, pool, ds, has_points)
         rows.append(
             {
@@ -271,8 +285,6 @@ def export_batch(
 
 BACKGROUND_ANSWER = "Background"
 """The KITTI type a person gives for "no object here, or the box is wrong": the run's Background class.
-    if out.is_dir():
-        refuse_links_below(out)  # a link planted in an earlier export is never written through
 DontCare means the same (`BACKGROUND_TYPES`); a run without a Background class refuses both."""
 
 BACKGROUND_TYPES: tuple[str, ...] = (BACKGROUND_ANSWER, "DontCare")
@@ -352,6 +364,8 @@ def object_answer(
     pool: Any,
     class_names: Sequence[str],
     background: int | None,
+    centre_velo: np.ndarray | None = None,
+    calib: Any = None,
 ) -> Answers:
     """The checks of an object answer (`answer_from_kitti`): `what` (a KITTI type or paper class) sets
     the plausible size range, `cls` is the paper class, sizes w, l, h, d metres (d None: unknown);
@@ -423,8 +437,6 @@ def read_answers(
     def calib_of(s: int) -> Any:
         if data_root is None or not Path(data_root).is_dir():
             raise ValueError("a KITTI label line needs the run's data folder (calibration) to give d")
-    centre_velo: np.ndarray | None = None,
-    calib: Any = None,
         from kitti import KittiDataset
 
         fid = str(pool.table[s]["frame_id"])
@@ -467,16 +479,77 @@ def read_answers(
     return concat_answers([got[s] for s in expected.tolist()])
 
 
+def committed_answers(
+    ledger: Any,
+    path: str | Path,
+    pool: Any,
+    class_names: Sequence[str],
+    background: int | None,
+    data_root: str | Path | None = None,
+) -> int | None:
+    """The finished step whose batch the answers at ``path`` answer with just what ``ledger`` holds (an
+    import given again after it committed, e.g. after ``kill -9`` before it said so), or None where they
+    answer no batch of the last finished step (`read_answers` refuses them for it).
+
+    Answers of that batch that differ from the ledger's are a ValueError saying how many: a committed
+    step is never changed."""
+    last = ledger.last_step()
+    if last is None:
+        return None
+    samples, _labels, lstep = ledger.labelled()
+    batch = samples[lstep == last]
+    try:
+        answers = read_answers(path, batch, pool, class_names, background, data_root)
+    except ValueError:
+        return None
+    have = ledger.answers()
+    differ = [s for s, row in answers.as_rows().items() if not _same_answer(row, have.get(s))]
+    if differ:
+        raise ValueError(
+            f"{path}: step {last} is already in the ledger with other answers for {len(differ)} of its "
+            f"{len(batch)} samples (e.g. sample {differ[0]}); a committed step is not changed"
+        )
+    return int(last)
+
+
+def _same_answer(a: tuple[Any, ...], b: tuple[Any, ...] | None) -> bool:
+    """Whether two (label, w, l, h, d) rows are the same answer (NaN and None: a size not given)."""
+    if b is None or int(a[0]) != int(b[0]):
+        return False
+    for x, y in zip(a[1:], b[1:]):
+        x, y = (np.nan if v is None else float(v) for v in (x, y))
+        if not (np.isnan(x) and np.isnan(y) or np.isclose(x, y, rtol=1e-9, atol=1e-9)):
+            return False
+    return True
+
+
+def sample_id(value: Any) -> int | None:
+    """A pool index from an int or a text of 1 to 12 ASCII digits (not "١٠٨", "+5" or "1_0"), else None."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, (int, np.integer)):
+        return int(value) if value >= 0 else None
+    text = str(value).strip()
+    return int(text) if text.isascii() and text.isdigit() and len(text) <= 12 else None
+
+
 def _export_templates(path: Path) -> dict[int, str]:
     """sample -> its exported `label_template` line, for a ``label_2`` folder of an `export_batch`."""
     manifest = path.parent / "manifest.json" if path.is_dir() else None
     if manifest is None or not manifest.is_file():
         return {}
+    why = "the export's manifest tells its templates (guesses) from answers"
     try:
-        rows = json.loads(manifest.read_text()).get("samples", [])
-        return {int(r["sample"]): " ".join(str(r["template"]).split()) for r in rows if r.get("template")}
-    except (json.JSONDecodeError, AttributeError, KeyError, TypeError, ValueError):
+        data = json.loads(_text(manifest))
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise ValueError(f"{manifest}: not valid JSON ({e}); {why}") from None
+    rows = data.get("samples") if isinstance(data, dict) else None
+    if not isinstance(rows, list):  # another tool's manifest beside the folder: no templates of ours
         return {}
+    try:
+        return {int(r["sample"]): " ".join(str(r["template"]).split()) for r in rows if r.get("template")}
+    except (AttributeError, KeyError, TypeError, ValueError):
+        raise ValueError(f"{manifest}: a sample row without its sample or template; {why}") from None
 
 
 def _answer_rows(path: Path) -> list[tuple[str, Any]]:
@@ -498,6 +571,8 @@ def _answer_rows(path: Path) -> list[tuple[str, Any]]:
             data = json.loads(_text(path))
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e})") from None
+        except RecursionError:
+            raise ValueError(f"{path}: not valid JSON (nested too deeply)") from None
         items = data.get("answers", data) if isinstance(data, dict) else data
         if not isinstance(items, list):
             raise ValueError(f"{path}: expected a list of answers")
@@ -510,6 +585,18 @@ def _answer_rows(path: Path) -> list[tuple[str, Any]]:
         if bad_cols:
             raise ValueError(f"{path}: line 1: unknown column(s) {bad_cols}; known: {list(ANSWER_COLUMNS)}")
         return [(f"{path}: line {reader.line_num}", row) for row in reader]
+    except csv.Error as e:
+        raise ValueError(f"{path}: line {reader.line_num}: not a CSV row ({e})") from None
+
+
+def _text(path: Path) -> str:
+    """The UTF-8 text of an answers file; a binary or unreadable one is a ValueError naming it."""
+    try:
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}), not answers") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be read ({e.strerror})") from None
 
 
 def _csv_answer(
@@ -540,30 +627,6 @@ def _csv_answer(
             paper = paper_class(cls)
         except ValueError:
             raise ValueError(f"unknown class {cls!r}; known: {', '.join(names)}") from None
-def sample_id(value: Any) -> int | None:
-    """A pool index from an int or a text of 1 to 12 ASCII digits (not "١٠٨", "+5" or "1_0"), else None."""
-    if isinstance(value, bool):
-        return None
-    if isinstance(value, (int, np.integer)):
-        return int(value) if value >= 0 else None
-    text = str(value).strip()
-    return int(text) if text.isascii() and text.isdigit() and len(text) <= 12 else None
-
-
     if sizes[3] is None:
         raise ValueError(f"class {cls!r} needs all of w, l, h, d (metres)")
     return object_answer(s, cls, paper, sizes, pool, names, background)
-        except RecursionError:
-            raise ValueError(f"{path}: not valid JSON (nested too deeply)") from None
-    except csv.Error as e:
-        raise ValueError(f"{path}: line {reader.line_num}: not a CSV row ({e})") from None
-
-
-def _text(path: Path) -> str:
-    """The UTF-8 text of an answers file; a binary or unreadable one is a ValueError naming it."""
-    try:
-        return path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ValueError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason}), not answers") from None
-    except OSError as e:
-        raise ValueError(f"{path}: cannot be read ({e.strerror})") from None

@@ -353,8 +353,28 @@ def _query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _after_commit(run, step: int) -> None:
+    """What `ActiveRun.complete` does after committing ``step``, for a command killed between the two: its
+    training states go, and with ``loop.keep_checkpoints`` last the previous step's networks."""
+    import shutil
+
+    from active.loop import checkpoint_dir, training_dir
+
+    cell = (run.run_dir, run.strategy.name, run.repeat)
+    shutil.rmtree(training_dir(*cell, step), ignore_errors=True)
+    if run.cfg.loop.keep_checkpoints == "last" and step > 0:
+        shutil.rmtree(checkpoint_dir(*cell, step - 1), ignore_errors=True)
+
+
 def _label(args: argparse.Namespace) -> int:
-    from active.annotators import read_answers
+    """Import a person's answers to the pending batch and commit its step (then export the next batch,
+    with ``--export``).
+
+    The same import again after its step committed succeeds, saying so, and changes nothing (then does
+    its ``--export``): a ``kill -9`` after the commit but before the command reported it leaves the
+    person unsure whether the answers went in, and running the same command again is then always the
+    right answer, never an error to puzzle over. Other answers to that committed batch are refused."""
+    from active.annotators import committed_answers, read_answers
 
     if not args.import_file:
         raise ValueError("frustal active label RUN --import FILE: --import is missing")
@@ -362,10 +382,19 @@ def _label(args: argparse.Namespace) -> int:
     try:
         pend = run.ledger.pending()
         if pend is None:
-            raise ValueError(
-                f"{run.name}: no batch waiting for answers; first: frustal active query "
-                f"{args.run} --export DIR"
+            done = committed_answers(
+                run.ledger, args.import_file, run.pool, run.class_names, run.background, info.get("data")
             )
+            if done is None:
+                raise ValueError(
+                    f"{run.name}: no batch waiting for answers; first: frustal active query "
+                    f"{args.run} --export DIR"
+                )
+            print(f"{run.name}: step {done} is already in the ledger with these answers; nothing to change")
+            _after_commit(run, done)
+            if args.export:
+                _export(info, run, args.export)
+            return 0
         step, batch, scores = pend
         # every line is checked before anything is applied; the step then commits in one transaction
         answers = read_answers(

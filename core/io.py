@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -49,7 +50,7 @@ def _fsync_dir(folder: Path) -> None:
         return
     try:
         os.fsync(fd)
-    except OSError:
+    except OSError:  # a file system that cannot flush a folder (EINVAL): the rename itself is still atomic
         pass
     finally:
         os.close(fd)
@@ -85,6 +86,37 @@ def refuse_links_below(root: str | Path) -> None:
             p = Path(folder) / name
             if p.is_symlink():
                 raise LinkRefused(f"{p}: a symbolic link inside {root}; frustal does not write through it")
+
+
+_TEMP_NAME = re.compile(r"^\..*\.tmp-(\d+)-[0-9a-f]{16}")
+
+
+def remove_stale_temporaries(root: str | Path) -> list[Path]:
+    """Remove the temporary files that writers killed in the middle of a write (``kill -9``) left below
+    `root`, those of processes no longer running on this machine; returns them. A folder frustal writes
+    again from the start (an export) then holds what an uninterrupted write leaves, nothing more."""
+    gone = []
+    for folder, _dirs, files in os.walk(root):
+        for name in files:
+            m = _TEMP_NAME.match(name)
+            if m is None or _running(int(m.group(1))):
+                continue
+            p = Path(folder) / name
+            p.unlink(missing_ok=True)
+            gone.append(p)
+    return gone
+
+
+def _running(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):  # another user's process; a pid beyond the system's: kept
+        return True
+    return True
 
 
 def _exclusive_temp(folder: Path, stem: str, suffix: str) -> Path:
