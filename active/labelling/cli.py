@@ -1,6 +1,7 @@
 """``frustal label``: serve the labelling page of a run that a person labels.
 
     frustal label RUN [--strategy S --repeat R] [--data DATA] [--host 127.0.0.1] [--port 0] [--no-browser]
+        [--max-body BYTES]
 
 Prints the page's URL (with its token) and opens it in the browser where there is one. The run's
 folder is locked while the page is served (no `frustal active` on it meanwhile). Ctrl-C ends it; every
@@ -14,6 +15,12 @@ import os
 import sys
 from pathlib import Path
 
+MAX_BODY = 1_000_000
+"""The server's default body limit in bytes (`active.labelling.server.MAX_BODY`; not imported from there,
+so that ``frustal label --help`` does not load the server)."""
+MIN_BODY = 1024
+"""The smallest body limit allowed: one answer (a type and a box) is a few hundred bytes."""
+
 
 def configure_label(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("run", metavar="RUN", help="a run folder of frustal active --annotator person")
@@ -25,6 +32,13 @@ def configure_label(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--port", type=int, default=0, help="port (default 0: a free one)")
     parser.add_argument("--no-browser", action="store_true", help="print the URL only")
+    parser.add_argument(
+        "--max-body",
+        type=int,
+        default=MAX_BODY,
+        metavar="BYTES",
+        help=f"the most bytes a request's body may have (default {MAX_BODY}; a larger one is refused, 413)",
+    )
 
 
 def _has_browser() -> bool:
@@ -44,6 +58,8 @@ def run_label(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.run} is not a run folder")
     if not 0 <= args.port <= 65535:
         raise ValueError(f"--port {args.port}: must be 0..65535")
+    if args.max_body < MIN_BODY:
+        raise ValueError(f"--max-body {args.max_body}: must be at least {MIN_BODY} bytes (an answer's size)")
 
     def make_desk() -> LabelDesk:
         info, run = _open_run(args)
@@ -72,7 +88,7 @@ def run_label(args: argparse.Namespace) -> int:
 
                     webbrowser.open(url)
 
-            serve(worker, host=args.host, port=args.port, on_ready=ready)
+            serve(worker, host=args.host, port=args.port, on_ready=ready, max_body=args.max_body)
         finally:
             if worker.training:
                 log(

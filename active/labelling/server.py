@@ -32,6 +32,7 @@ from collections.abc import Callable, Collection
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+from core.io import LinkRefused
 from core.resources import package_file
 
 STATIC_DIR = package_file("active", "labelling", "static")  # package data (pyproject)
@@ -349,6 +350,8 @@ def create_app(
             out = await worker.call(submit)
         except ValueError as e:
             return bad(str(e))
+        except LinkRefused as e:  # a link planted in the run folder: the answer is not saved, said so
+            return bad(str(e), 409)
         worker.state_cache = out["state"]
         out["training"] = out["next"] is None and await asyncio.get_running_loop().run_in_executor(
             None, worker.maybe_complete

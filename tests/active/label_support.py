@@ -191,13 +191,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(run: Path, port: int, log: Path) -> tuple[subprocess.Popen, str]:
-    """``frustal label RUN --no-browser`` in a subprocess on ``port``; returns (process, the page's URL)."""
+def start_server(run: Path, port: int, log: Path, *extra: str) -> tuple[subprocess.Popen, str]:
+    """``frustal label RUN --no-browser [extra options]`` in a subprocess on ``port``; returns (process,
+    the page's URL)."""
     repo = Path(__file__).resolve().parents[2]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(repo), os.environ.get("PYTHONPATH", "")])}
     fh = open(log, "ab")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "frustal", "label", str(run), "--port", str(port), "--no-browser"],
+        [sys.executable, "-m", "frustal", "label", str(run), "--port", str(port), "--no-browser", *extra],
         stdout=fh,
         stderr=subprocess.STDOUT,
         env=env,

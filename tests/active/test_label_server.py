@@ -229,11 +229,16 @@ def test_paths_and_parameters_are_refused(client, label_run):
 
 
 def test_the_running_server_refuses_raw_paths(label_run, tmp_path):
-    """uvicorn itself, with paths no client library would normalise."""
+    """uvicorn itself, with paths no client library would normalise; and its --max-body."""
     port = free_port()
-    proc, url = start_server(label_run, port, tmp_path / "server.log")
+    proc, url = start_server(label_run, port, tmp_path / "server.log", "--max-body", "2048")
     token = url.split("token=")[1]
     try:
+        con = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+        con.request("POST", "/api/answer", body=b" " * 2049, headers={"X-Frustal-Token": token})
+        r = con.getresponse()
+        assert r.status == 413 and "more than the 2048 bytes" in json.loads(r.read())["error"]
+        con.close()
         for path in ["/static/../desk.py", "/static/../../../../../../etc/passwd", "//etc/passwd",
                      "/static/%2e%2e/desk.py", "/static/..\\desk.py", "/api/../static/app.js"]:  # fmt: skip
             con = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
@@ -254,6 +259,15 @@ def test_the_running_server_refuses_raw_paths(label_run, tmp_path):
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
+
+
+def test_the_body_limit_option(tmp_path, capsys):
+    from active.labelling import cli, server
+    from frustal.cli import main
+
+    assert cli.MAX_BODY == server.MAX_BODY  # the option's default is the server's
+    assert main(["label", str(tmp_path), "--max-body", "100"]) == 1
+    assert "--max-body 100: must be at least 1024 bytes" in capsys.readouterr().err
 
 
 def test_a_frame_without_its_image_still_shows_its_views(tmp_path, kitti_sample):
@@ -342,6 +356,20 @@ def test_the_body_limit(client, label_run):
         s = small.get("/api/state", headers=h).json()["current"]
         body = {"step": 0, "sample": s, "type": "Background", "pad": "x" * 100}
         refused(small.post("/api/answer", json=body, headers=h), 413)
+
+
+def test_an_answer_is_never_written_through_a_planted_link(client, tmp_path):
+    # the issue's probe: a link planted at an answer's file was written through to what it named
+    h = {"X-Frustal-Token": TOKEN}
+    st = client.get("/api/state", headers=h).json()
+    folder = client.worker.desk.step_dir(st["step"])
+    folder.mkdir(parents=True, exist_ok=True)
+    victim = tmp_path / "victim.json"
+    victim.write_text('{"theirs": 1}')
+    (folder / f"{st['current']}.json").symlink_to(victim)
+    body = {"step": st["step"], "sample": st["current"], "type": "Background"}
+    reason = refused(client.post("/api/answer", json=body, headers=h), 409)
+    assert "is a symbolic link" in reason and victim.read_text() == '{"theirs": 1}'
 
 
 def test_sample_ids_in_other_digits_are_refused(client, label_run):
