@@ -4,12 +4,19 @@ An answer is a class id and the object's box t = (w/w_max, l/l_max, h/h_max, d/d
 pool store's normalisers; zeros for Background), w l h in metres, d the Euclidean distance in metres from
 the **velodyne origin** to the 3D box centroid (the store's convention).
 
-- `SimulatedAnnotator`: answers from the pool store's ground truth (the paper's experiments).
-- `FileAnnotator`: a person. `export_batch` writes the batch (image crops with the proposal box, the depth
-  and intensity maps as PNG, ``manifest.csv`` / ``manifest.json`` and an ``answers.csv`` template) and
-  `read_answers` parses the filled-in file, either ``sample,class,w,l,h,d`` or ``sample,kitti_label`` (a
-  KITTI label line: type, ..., h w l, x y z, ry). A bad line is a ValueError naming the file and line, and
-  nothing is applied before every line is valid.
+`active.loop.ActiveRun` is given its annotator: any object with ``label(samples) -> Answers`` (the
+`Annotator` protocol), or the name a run folder records (`annotator_for`).
+
+- `SimulatedAnnotator` (``simulated``): answers from the pool store's ground truth (the paper's
+  experiments).
+- `PersonAnnotator` (``person``; ``file``, its older name): a person, who answers the run's pending batch
+  later (`ActiveRun.pending_batch`, `ActiveRun.answer_batch`): on the labelling page
+  (`active.labelling`), or through files: `export_batch` writes the batch (image crops with the proposal
+  box, the depth and intensity maps as PNG, ``manifest.csv`` / ``manifest.json``, an ``answers.csv``
+  template and a KITTI ``training`` folder) and `read_answers` parses the filled-in file, either
+  ``sample,class,w,l,h,d`` or ``sample,kitti_label`` (a KITTI label line: type, ..., h w l, x y z, ry), or
+  the corrected ``label_2`` folder. A bad line is a ValueError naming the file and line, and nothing is
+  applied before every line is valid.
 """
 
 from __future__ import annotations
@@ -17,15 +24,18 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from core.io import refuse_links_below, remove_stale_temporaries, write_atomic, write_text
+from core.registry import Registry
 
+if TYPE_CHECKING:
+    from frustum.store import SampleStore
 
 ANSWER_COLUMNS = ("sample", "class", "w", "l", "h", "d", "kitti_label")
 
@@ -50,7 +60,19 @@ class Answers:
 
 
 class Annotator(Protocol):
-    """Answers class and box for pool samples (indices into the pool store)."""
+    """Answers class and box for pool samples (indices into the pool store): what `ActiveRun` is given.
+
+    ``label`` is all an annotator needs. The run also reads, where the object has them:
+
+    - ``name`` (str): recorded in the ledger's config (``simulated``, ``person``); default the class name.
+    - ``ground_truth`` ((N_pool,) int class ids, or None): the labels it answers from, where it knows them
+      all beforehand (a simulation). The ledger keeps them from the start and step 0 is a class-balanced
+      set over them (`active.loop.balanced_initial_set`); without them (a person, most annotators of
+      one's own) step 0 is a uniform random draw of ``initial_per_class x classes`` samples.
+
+    The answers' sizes (``Answers.sizes_m``, metres) are kept in the ledger where they are given (finite),
+    and later steps train on them; NaN sizes mean "the pool store's targets" (the simulator's).
+    """
 
     def label(self, samples: np.ndarray) -> Answers: ...
 
@@ -58,8 +80,15 @@ class Annotator(Protocol):
 class SimulatedAnnotator:
     """Ground truth from the pool store (``labels``, ``targets``)."""
 
+    name = "simulated"
+
     def __init__(self, pool: Any) -> None:
         self.pool = pool
+
+    @property
+    def ground_truth(self) -> np.ndarray:
+        """(N_pool,) the pool store's class ids."""
+        return np.asarray(self.pool.labels)
 
     def label(self, samples: np.ndarray) -> Answers:
         samples = np.asarray(samples, dtype=np.int64)
@@ -68,7 +97,50 @@ class SimulatedAnnotator:
         return Answers(samples, labels, targets, np.full((len(samples), 4), np.nan))
 
 
-# --- the file annotator ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PersonAnnotator:
+    """A person: the answers come later, through the run's pending batch (`ActiveRun.pending_batch`,
+    `ActiveRun.answer_batch`), from the labelling page or the file flow. ``name``: what the ledger
+    records (``person``; ``file`` in older runs)."""
+
+    name: str = "person"
+    ground_truth = None
+
+    def label(self, samples: np.ndarray) -> Answers:
+        raise ValueError(
+            "a person answers this run's batches later: frustal label RUN (the labelling page), or "
+            "frustal active query / label RUN (files)"
+        )
+
+
+def _person(name: str) -> Callable[[SampleStore], Annotator]:
+    return lambda pool: PersonAnnotator(name)
+
+
+ANNOTATORS: Registry[Callable[[SampleStore], Annotator]] = Registry("annotator")
+"""The annotators a run folder names (run.json's ``annotator``): name -> factory taking the pool store."""
+ANNOTATORS.register("simulated", SimulatedAnnotator)
+for _name in PERSON_ANNOTATORS:
+    ANNOTATORS.register(_name, _person(_name))
+
+
+def annotator_for(name: str, pool: SampleStore) -> Annotator:
+    """The annotator a run folder names, for its pool store; ValueError listing the known names."""
+    return ANNOTATORS.get(name)(pool)
+
+
+def annotator_name(annotator: Annotator) -> str:
+    """What a ledger records of ``annotator``: its ``name``, else its class name."""
+    return str(getattr(annotator, "name", None) or type(annotator).__name__)
+
+
+def ground_truth(annotator: Annotator) -> np.ndarray | None:
+    """(N_pool,) the class ids ``annotator`` answers from (its ``ground_truth``), or None."""
+    truth = getattr(annotator, "ground_truth", None)
+    return None if truth is None else np.asarray(truth)
+
+
+# --- a person's batch as files ---------------------------------------------------------------------------
 
 
 def _write_png(path: Path, img: np.ndarray, within: Path) -> None:

@@ -122,10 +122,11 @@ def run_active(args: argparse.Namespace) -> int:
         if not args.run:
             raise ValueError(f"frustal active {args.target} RUN: the run folder is missing")
         from active.grid import cell_lock, load_run
+        from active.runs import ledger_strategy
 
         if not Path(args.run).is_dir():
             raise ValueError(f"frustal active {args.target}: {args.run} is not a run folder")
-        args.strategy = _strategy_of(args, load_run(args.run)[0])
+        args.strategy = ledger_strategy(load_run(args.run)[0], args.run, args.strategy, args.repeat)
         with cell_lock(args.run, (args.strategy, args.repeat)):  # the ledger's only writer meanwhile
             return _query(args) if args.target == "query" else _label(args)
     if args.run:
@@ -283,54 +284,14 @@ def _summary(run_dir: Path, info: dict) -> str:
     return "\n".join(lines)
 
 
-def _strategy_of(args: argparse.Namespace, info: dict) -> str:
-    """The ledger query/label work on: ``--strategy`` (default: the run's only one), ``--repeat``."""
-    strategy = args.strategy
-    if strategy is None:
-        if len(info["strategies"]) != 1:
-            raise ValueError(f"{args.run} has strategies {info['strategies']}: name one with --strategy")
-        strategy = info["strategies"][0]
-    if strategy not in info["strategies"]:
-        raise ValueError(f"strategy {strategy!r} is not in {args.run}: {info['strategies']}")
-    if not 0 <= args.repeat < int(info["repeats"]):
-        raise ValueError(f"--repeat {args.repeat}: {args.run} has repeats 0..{int(info['repeats']) - 1}")
-    return strategy
-
-
-def _open_run(args: argparse.Namespace):
-    from active.grid import load_run
-    from active.loop import ActiveRun
-    from frustum.store import open_store
-
-    info, cfg = load_run(args.run)
-    strategy = _strategy_of(args, info)
-    stores = {k: open_store(v) for k, v in info["stores"].items()}
-    run = ActiveRun(
-        args.run,
-        strategy,
-        args.repeat,
-        cfg,
-        stores["pool"],
-        stores["val"],
-        stores["test"],
-        annotator=info.get("annotator", "simulated"),
-    )
-    return info, run
-
-
 def _export(info: dict, run, out: str) -> None:
     from active.annotators import export_batch
 
-    step = run.next_step()
-    pend = run.ledger.pending()
-    if pend is not None and pend[0] == step:
-        batch, scores = pend[1], pend[2]
-    else:
-        batch, scores, _ = run.select(step)
-        run.ledger.set_pending(step, batch, scores)
-    if len(batch) == 0:
-        print(f"{run.name}: the pool is fully labelled, nothing to query")
+    pend = run.pending_batch()
+    if pend is None:
+        print(f"{run.name}: nothing left to query (the run has all its steps, or the pool is fully labelled)")
         return
+    step, batch, scores = pend.step, pend.samples, pend.pool_scores
     sel = None if scores is None else scores[batch]
     manifest = export_batch(out, step, batch, sel, run.pool, info.get("data"), run.class_names)
     print(
@@ -342,7 +303,9 @@ def _export(info: dict, run, out: str) -> None:
 def _query(args: argparse.Namespace) -> int:
     if not args.export:
         raise ValueError("frustal active query RUN --export DIR: --export is missing")
-    info, run = _open_run(args)
+    from active.runs import open_run
+
+    info, run = open_run(args.run, args.strategy, args.repeat)
     try:
         if run.done() and run.ledger.last_step() is not None:
             print(f"{run.name}: finished ({run.ledger.last_step()} steps); raise loop.steps to go on")
@@ -375,12 +338,13 @@ def _label(args: argparse.Namespace) -> int:
     person unsure whether the answers went in, and running the same command again is then always the
     right answer, never an error to puzzle over. Other answers to that committed batch are refused."""
     from active.annotators import committed_answers, read_answers
+    from active.runs import open_run
 
     if not args.import_file:
         raise ValueError("frustal active label RUN --import FILE: --import is missing")
-    info, run = _open_run(args)
+    info, run = open_run(args.run, args.strategy, args.repeat)
     try:
-        pend = run.ledger.pending()
+        pend = run.waiting_batch()
         if pend is None:
             done = committed_answers(
                 run.ledger, args.import_file, run.pool, run.class_names, run.background, info.get("data")
@@ -395,17 +359,12 @@ def _label(args: argparse.Namespace) -> int:
             if args.export:
                 _export(info, run, args.export)
             return 0
-        step, batch, scores = pend
+        step, batch = pend.step, pend.samples
         # every line is checked before anything is applied; the step then commits in one transaction
         answers = read_answers(
             args.import_file, batch, run.pool, run.class_names, run.background, data_root=info.get("data")
         )
-        full_scores = scores if scores is not None else None
-        if full_scores is None:
-            import numpy as np
-
-            full_scores = np.full(len(run.pool), np.nan, np.float32)
-        row = run.complete(step, answers, full_scores, 0.0, person=True)
+        row = run.answer_batch(pend, answers)
         print(
             f"{run.name}: step {step} labelled ({len(batch)} answers): {row['n_labelled']} labels, "
             f"test accuracy {row['accuracy']:.4f}, mse {row['mse']:.5f}"

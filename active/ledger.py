@@ -56,7 +56,7 @@ def _finite_or_none(v: float | None) -> float | None:
 def _comparable(config_json: str | None) -> dict[str, Any] | None:
     try:
         return comparable_config(json.loads(config_json)) if config_json else None
-    except (TypeError, ValueError):
+    except (TypeError, ValueError):  # a damaged stored config differs from any: `initialise` names the key
         return None
 
 

@@ -47,7 +47,7 @@ def read_holder(path: str | Path) -> str:
     for p in (Path(f"{path}.owner"), Path(path)):
         try:
             text = p.read_text().strip()
-        except OSError:
+        except OSError:  # released meanwhile, or unreadable: the holder's name only, for a message
             continue
         if text:
             return text

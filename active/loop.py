@@ -12,6 +12,10 @@ killed in the middle of an ensemble keeps its finished members and the others' s
 
 Seeds: repeat r has seed ``loop.seed + 1000 r``; the initial set depends on it only (the same for every
 strategy of a repeat: a paired comparison), training and query randomness on (seed, step).
+
+The run is given its annotator (`active.annotators.Annotator`): `run` drives one that answers at once (the
+simulator, one's own); a person (`PersonAnnotator`) answers the run's pending batch later
+(`ActiveRun.pending_batch`, `ActiveRun.answer_batch`: the labelling page and the file flow).
 """
 
 from __future__ import annotations
@@ -28,7 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from active.annotators import PERSON_ANNOTATORS, Answers, SimulatedAnnotator
+from active.annotators import (
+    Annotator,
+    Answers,
+    PersonAnnotator,
+    annotator_for,
+    annotator_name,
+    ground_truth,
+)
 from active.config import ActiveConfig, to_dict
 from active.estimators import Estimator, Prediction, build_estimator
 from active.ledger import Ledger
@@ -91,16 +102,40 @@ def balanced_initial_set(labels: np.ndarray, per_class: int, seed: int) -> np.nd
     return np.sort(np.concatenate(out)) if out else np.zeros(0, np.int64)
 
 
+def _kept_answers(answers: Answers, person: bool | None) -> dict[int, tuple[int, float, float, float, float]]:
+    """The answers a step keeps in the ledger (`ActiveRun.complete`'s ``person``)."""
+    rows = answers.as_rows() if person is not False else {}
+    if person is None:
+        given = np.isfinite(answers.sizes_m).all(axis=1)
+        rows = {s: rows[s] for s in answers.samples[given].tolist()}
+    return rows
+
+
 def _nan_to_none(d: dict[str, float]) -> dict[str, float | None]:
     return {k: (None if v is None or (isinstance(v, float) and math.isnan(v)) else v) for k, v in d.items()}
+
+
+@dataclass(frozen=True)
+class PendingBatch:
+    """The batch of ``step`` waiting for a person's answers: samples (K,) pool indices, pool_scores
+    (N_pool,) float32 (NaN = labelled; None if not recorded), score_seconds spent scoring it (0 when an
+    earlier process drew it)."""
+
+    step: int
+    samples: np.ndarray
+    pool_scores: np.ndarray | None
+    score_seconds: float = 0.0
 
 
 class ActiveRun:
     """One strategy x repeat. ``pool``, ``val``, ``test``: `frustum.store.SampleStore`-like objects.
 
-    annotator: "simulated" (ground truth) or "person" (``file`` is the same: a person, through `pending`
-    batches; the labelling page or the file flow). A person's pool may be unlabelled (labels
-    `frustum.store.UNKNOWN_LABEL`): nothing reads the pool store's labels then.
+    annotator: who answers the queries (`active.annotators.Annotator`): an object with ``label(samples)
+    -> Answers`` (`SimulatedAnnotator`, one's own), a `PersonAnnotator` (answers through `pending_batch`
+    and `answer_batch`), or the name a run folder records (``simulated``, ``person``, ``file``:
+    `active.annotators.annotator_for`). The ledger's config records its name. Without its
+    ``ground_truth`` (a person's pool may be unlabelled: `frustum.store.UNKNOWN_LABEL`) nothing reads the
+    pool store's labels.
     """
 
     def __init__(
@@ -112,7 +147,7 @@ class ActiveRun:
         pool: Any,
         val: Any,
         test: Any,
-        annotator: str = "simulated",
+        annotator: Annotator | str = "simulated",
         log: Callable[[str], None] | None = None,
     ) -> None:
         self.run_dir = Path(run_dir)
@@ -120,13 +155,15 @@ class ActiveRun:
         self.repeat = int(repeat)
         self.cfg = cfg
         self.pool, self.val, self.test = pool, val, test
-        self.annotator_kind = annotator
+        self.annotator: Annotator = (
+            annotator_for(annotator, pool) if isinstance(annotator, str) else annotator
+        )
+        self.annotator_name = annotator_name(self.annotator)
+        truth = ground_truth(self.annotator)
         self.seed = int(cfg.loop.seed) + 1000 * self.repeat
         self.class_names = list(pool.class_names)
         self.background = pool.background
         self.log = log or (lambda s: None)
-        if annotator not in ("simulated", *PERSON_ANNOTATORS):
-            raise ValueError(f"annotator {annotator!r} not in simulated, {', '.join(PERSON_ANNOTATORS)}")
         for name, st in (("val", val), ("test", test)):
             if st is not None and list(st.class_names) != self.class_names:
                 raise ValueError(f"{name} store classes {list(st.class_names)} differ from the pool's")
@@ -135,13 +172,14 @@ class ActiveRun:
             strategy=self.strategy.name,
             repeat=self.repeat,
             seed=self.seed,
-            config={**to_dict(cfg), "annotator": annotator},
+            config={**to_dict(cfg), "annotator": self.annotator_name},
             n_pool=len(pool),
-            pool_labels=np.asarray(pool.labels) if annotator == "simulated" else None,
+            pool_labels=truth,
             test_labels=np.asarray(test.labels),
             test_targets=np.asarray(test.targets),
         )
-        self.simulator = SimulatedAnnotator(pool)
+        self._truth = truth
+        self._score_seconds: dict[int, float] = {}  # step -> seconds, of the batches drawn here
         self._estimator: Estimator | None = None
         self._estimator_step: int | None = None
         self._test_maps: np.ndarray | None = None
@@ -256,19 +294,7 @@ class ActiveRun:
         unl = self.ledger.unlabelled()
         scores_full = np.full(n_pool, np.nan, dtype=np.float32)
         if step == 0:
-            if self.annotator_kind == "simulated":
-                batch = balanced_initial_set(
-                    np.asarray(self.pool.labels), self.cfg.loop.initial_per_class, self.seed
-                )
-            else:
-                # A person's pool has no labels yet: the initial set is a uniform random draw of the
-                # same size (initial_per_class x classes), not spread over the image detector's
-                # classes: the store does not keep them, and a random draw shows the person the pool's
-                # own mix, Background proposals included, so step 0's network sees what it will score.
-                rng = np.random.default_rng(derive_seed(self.seed, 0, 11))
-                k = min(len(unl), self.cfg.loop.initial_per_class * len(self.class_names))
-                batch = np.sort(rng.choice(unl, size=k, replace=False))
-            return batch.astype(np.int64), scores_full, 0.0
+            return self.initial_batch(), scores_full, 0.0
         t0 = time.perf_counter()
         est = self.estimator_for(step - 1)
         maps = IndexedMaps(self.pool.maps, unl)
@@ -278,6 +304,21 @@ class ActiveRun:
         scores_full[unl] = s.astype(np.float32)
         chosen = select_batch(self.strategy.query, probs, s, self.cfg.loop.query_size, rng)
         return np.sort(unl[chosen]), scores_full, time.perf_counter() - t0
+
+    def initial_batch(self) -> np.ndarray:
+        """Step 0's batch, sorted int64 pool indices: class-balanced over the annotator's ground truth
+        (`balanced_initial_set`, the paper's), else a uniform random draw of initial_per_class x classes
+        unlabelled samples."""
+        per_class = self.cfg.loop.initial_per_class
+        if self._truth is not None:
+            return balanced_initial_set(self._truth, per_class, self.seed).astype(np.int64)
+        # Without labels (a person's pool) the draw is not spread over the image detector's classes: the
+        # store does not keep them, and a random draw shows the person the pool's own mix, Background
+        # proposals included, so step 0's network sees what it will score.
+        unlabelled = self.ledger.unlabelled()
+        rng = np.random.default_rng(derive_seed(self.seed, 0, 11))
+        k = min(len(unlabelled), per_class * len(self.class_names))
+        return np.sort(rng.choice(unlabelled, size=k, replace=False)).astype(np.int64)
 
     def _test_maps_cached(self) -> np.ndarray:
         if self._test_maps is None:
@@ -290,12 +331,14 @@ class ActiveRun:
         answers: Answers,
         pool_scores: np.ndarray,
         score_seconds: float,
-        person: bool = False,
+        person: bool | None = None,
         label_seconds: np.ndarray | None = None,
     ) -> dict[str, Any]:
         """Train on the labelled set + ``answers``, evaluate, save the networks, commit the step. Returns
-        the step's row. label_seconds: (K,) seconds a person spent on each answer (in the order of
-        ``answers.samples``; NaN = not measured), stored with the step (`Ledger.label_times`)."""
+        the step's row. person: keep every answer's sizes (metres) in the ledger, which later steps train
+        on (True), none (False), or those given (None: finite ``sizes_m``; the simulator gives none).
+        label_seconds: (K,) seconds a person spent on each answer (in the order of ``answers.samples``;
+        NaN = not measured), stored with the step (`Ledger.label_times`)."""
         if label_seconds is not None:
             label_seconds = np.asarray(label_seconds, dtype=np.float64).reshape(-1)
             if label_seconds.shape != answers.samples.shape:
@@ -353,7 +396,7 @@ class ActiveRun:
             answers.labels,
             row,
             arrays,
-            answers=answers.as_rows() if person else None,
+            answers=_kept_answers(answers, person),
             label_seconds=times,
         )
         self._estimator, self._estimator_step = est, step
@@ -363,7 +406,56 @@ class ActiveRun:
             shutil.rmtree(old, ignore_errors=True)
         return row
 
-    # --- the simulated loop --------------------------------------------------------------------------------
+    # --- a person's pending batch --------------------------------------------------------------------------
+
+    @property
+    def waits_for_person(self) -> bool:
+        """Whether a person answers this run, later, through its pending batch (`PersonAnnotator`)."""
+        return isinstance(self.annotator, PersonAnnotator)
+
+    def waiting_batch(self) -> PendingBatch | None:
+        """The batch the ledger holds for a person's answers (drawn by `pending_batch`), or None."""
+        pend = self.ledger.pending()
+        if pend is None:
+            return None
+        step, samples, scores = pend
+        return PendingBatch(step, samples, scores, self._score_seconds.get(step, 0.0))
+
+    def pending_batch(self) -> PendingBatch | None:
+        """The next step's batch for a person: the ledger's pending one, else drawn now (`select`) and
+        recorded as pending (so every process shows the same). None when the run has all its steps or
+        the pool is empty. A run whose annotator answers at once has none (ValueError)."""
+        if not self.waits_for_person:
+            raise ValueError(
+                f"{self.name}: its annotator ({self.annotator_name}) answers every query itself; only a run "
+                "a person labels (frustal active --annotator person) waits for answers"
+            )
+        step = self.next_step()
+        pend = self.waiting_batch()
+        if pend is not None and pend.step == step:
+            return pend
+        if self.done():
+            return None
+        batch, scores, secs = self.select(step)
+        if len(batch) == 0:
+            return None
+        self.ledger.set_pending(step, batch, scores)
+        self._score_seconds[step] = secs
+        return self.waiting_batch()
+
+    def answer_batch(
+        self, batch: PendingBatch, answers: Answers, label_seconds: np.ndarray | None = None
+    ) -> dict[str, Any]:
+        """Commit a person's ``answers`` to the pending ``batch`` (`complete`, every answer's sizes kept;
+        label_seconds (K,) as there). Returns the step's row."""
+        scores = batch.pool_scores
+        if scores is None:
+            scores = np.full(len(self.pool), np.nan, np.float32)
+        return self.complete(
+            batch.step, answers, scores, batch.score_seconds, person=True, label_seconds=label_seconds
+        )
+
+    # --- the loop of an annotator that answers at once ------------------------------------------------------
 
     def done(self) -> bool:
         last = self.ledger.last_step()
@@ -379,14 +471,16 @@ class ActiveRun:
         return len(self.ledger.unlabelled()) == 0
 
     def run(self, on_step: Callable[[int, dict[str, Any]], None] | None = None) -> int:
-        """Run (or resume) the simulated loop until K steps, the target, or an empty pool. Returns the last
-        finished step."""
-        if self.annotator_kind != "simulated":
-            raise ValueError(f"{self.name}: a person labels this run: use `frustal active query/label`")
+        """Run (or resume) the loop with an annotator that answers at once until K steps, the target, or an
+        empty pool. Returns the last finished step."""
+        if self.waits_for_person:
+            raise ValueError(
+                f"{self.name}: a person labels this run: use `frustal label` or `frustal active query/label`"
+            )
         while not self.done():
             step = self.next_step()
             batch, scores, secs = self.select(step)
-            answers = self.simulator.label(batch)
+            answers = self.annotator.label(batch)
             row = self.complete(step, answers, scores, secs)
             self.log(
                 f"{self.name}: step {step} n={row.get('n_labelled', '?')} acc={row['accuracy']:.4f} "

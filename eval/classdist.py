@@ -79,10 +79,9 @@ def _mean_fraction(ledgers: list[Ledger], n_classes: int) -> tuple[np.ndarray, n
     """
     qs = []
     for led in ledgers:
-        try:
-            q = ledger_fractions(led, n_classes)
-        except ValueError:
+        if led.unlabelled_count() is None:  # no pool table: left out; a damaged ledger is an error naming it
             continue
+        q = ledger_fractions(led, n_classes)
         if q.steps.size:
             qs.append(q)
     if not qs:

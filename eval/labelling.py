@@ -33,7 +33,7 @@ def _pool_frames(run: Run) -> np.ndarray | None:
         return None
     try:
         return np.load(Path(path) / "table.npy", allow_pickle=False)["frame_id"]
-    except (ValueError, OSError, KeyError):
+    except (ValueError, OSError, KeyError):  # the report goes on, its "frames touched" left empty
         return None
 
 

@@ -71,8 +71,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"frustal {name}: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, FileNotFoundError, FileExistsError, RuntimeError) as e:
-        # Bad input is a one-line error naming the file, not a traceback.
+    except (ValueError, OSError, RuntimeError) as e:
+        # Bad input is a one-line error naming the file, not a traceback (OSError: a file that cannot be
+        # read or written, a link refused by core.io).
         print(f"frustal {name}: error: {e}", file=sys.stderr)
         return 1
 

@@ -51,7 +51,7 @@ def _same_synth_seed(data: Path, seed: int) -> bool:
 
     try:
         return json.loads((data / "synth.json").read_text()).get("seed") == seed
-    except (OSError, ValueError):
+    except (OSError, ValueError, AttributeError):  # unreadable or not ours: generated again, not resumed
         return False
 
 
@@ -153,7 +153,7 @@ def what_to_look_at(report: Path) -> list[str]:
     try:
         curves = [r for r in _read_csv(report / "fig3_learning_curves.csv") if r["metric"] == "accuracy"]
         versus = {r["strategy"]: r for r in _read_csv(report / "versus_baseline.csv")}
-    except (OSError, KeyError):
+    except (OSError, KeyError):  # a report without those tables: the general reading only
         return lines
     from core.names import display_name
 

@@ -399,7 +399,7 @@ class StoreWriter:
         for p in self.path.parent.glob(f".{self.path.name}.tmp-*"):
             try:
                 pid = int(p.name.rsplit("-", 1)[1])
-            except ValueError:
+            except ValueError:  # not a writer's temporary folder (no pid): not ours to remove
                 continue
             if pid != os.getpid() and not _pid_alive(pid):
                 shutil.rmtree(p, ignore_errors=True)

@@ -3,9 +3,10 @@
     frustal label RUN [--strategy S --repeat R] [--data DATA] [--host 127.0.0.1] [--port 0] [--no-browser]
         [--max-body BYTES]
 
-Prints the page's URL (with its token) and opens it in the browser where there is one. The run's
-folder is locked while the page is served (no `frustal active` on it meanwhile). Ctrl-C ends it; every
-submitted answer is already on disk, and the next start goes on where the person stopped.
+Prints the page's URL (with its token) and opens it in the browser where there is one. The ledger's cell
+is locked while the page is served (``RUN/locks/<strategy>__r<repeat>.lock``: no ``frustal active query`` /
+``label`` or a second page on that ledger meanwhile; the run's other cells are free). Ctrl-C ends it;
+every submitted answer is already on disk, and the next start goes on where the person stopped.
 """
 
 from __future__ import annotations
@@ -49,10 +50,10 @@ def _has_browser() -> bool:
 
 
 def run_label(args: argparse.Namespace) -> int:
-    from active.cli import _open_run, _strategy_of
     from active.grid import cell_lock, load_run
     from active.labelling.desk import LabelDesk
     from active.labelling.server import DeskWorker, serve
+    from active.runs import ledger_strategy, open_run
 
     if not Path(args.run).is_dir():
         raise ValueError(f"{args.run} is not a run folder")
@@ -62,13 +63,13 @@ def run_label(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-body {args.max_body}: must be at least {MIN_BODY} bytes (an answer's size)")
 
     def make_desk() -> LabelDesk:
-        info, run = _open_run(args)
+        info, run = open_run(args.run, args.strategy, args.repeat)
         return LabelDesk(run, args.data or info.get("data"))
 
     def log(msg: str) -> None:
         print(f"frustal label: {msg}", flush=True)
 
-    args.strategy = _strategy_of(args, load_run(args.run)[0])
+    args.strategy = ledger_strategy(load_run(args.run)[0], args.run, args.strategy, args.repeat)
     with cell_lock(args.run, (args.strategy, args.repeat)):  # its ledger's only writer meanwhile
         worker = DeskWorker(make_desk, log=log)
         try:

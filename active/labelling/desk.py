@@ -368,7 +368,7 @@ class LabelDesk:
             _png, (x0, y0, f) = self.crop_png(s)
             crop_from_image = np.array([[f, 0, -f * x0], [0, f, -f * y0], [0, 0, 1]])
             to_crop = crop_from_image @ calib.P2 @ calib.T_rect_from_velo
-        except (FileNotFoundError, ValueError):  # a frame without its image: the views still work
+        except (FileNotFoundError, ValueError):  # no image or a bad one: the views work; /api/crop says why
             pass
         return {
             "sample": s,

@@ -240,7 +240,7 @@ def _init_worker() -> None:
         import cv2
 
         cv2.setNumThreads(1)
-    except ImportError:
+    except ImportError:  # no OpenCV in this worker: nothing of it to limit
         pass
 
 

@@ -171,6 +171,6 @@ def _synth_info(root: Path) -> dict | None:
         if p.is_file():
             try:
                 return json.loads(p.read_text())
-            except ValueError:
+            except ValueError:  # provenance only: a damaged description is left out, not a failure
                 return None
     return None

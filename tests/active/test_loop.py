@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from active.annotators import Answers, SimulatedAnnotator
 from active.config import ActiveConfig, LoopConfig, consistent
 from active.ledger import Ledger
 from active.loop import ActiveRun, balanced_initial_set, ledger_path
@@ -252,3 +253,131 @@ def test_loop_with_a_batch_aware_query(tmp_path, opened):
         assert np.isfinite(sc[q]).all()
         n_cls = 3
         assert 0 <= np.nanmin(sc) and np.nanmax(sc) <= np.log(n_cls) + 1e-6
+
+
+class Oracle:
+    """An annotator of one's own: the pool's classes, its boxes in metres (from the store's targets)."""
+
+    def __init__(self, pool) -> None:
+        self.pool, self.asked = pool, []
+        norm = pool.normalisers
+        self.den = np.array([norm["w_max"], norm["l_max"], norm["h_max"], norm["d_max"]])
+
+    def label(self, samples: np.ndarray) -> Answers:
+        samples = np.asarray(samples, dtype=np.int64)
+        self.asked.append(samples.copy())
+        targets = np.asarray(self.pool.targets, dtype=np.float32)[samples]
+        return Answers(samples, np.asarray(self.pool.labels)[samples], targets, targets * self.den)
+
+
+class Truthful(Oracle):
+    """One's own annotator that knows the pool's labels beforehand, as the simulator does."""
+
+    name = "simulated"
+
+    @property
+    def ground_truth(self) -> np.ndarray:
+        return np.asarray(self.pool.labels)
+
+    def label(self, samples: np.ndarray) -> Answers:
+        self.asked.append(np.asarray(samples))
+        return SimulatedAnnotator(self.pool).label(samples)
+
+
+def test_an_annotator_of_ones_own_drives_the_run(tmp_path, opened):
+    pool = opened["pool"]
+    oracle = Oracle(pool)
+    run = ActiveRun(
+        tmp_path, "ensemble-entropy", 0, tiny_config(steps=2), pool, opened["val"], opened["test"], oracle
+    )
+    assert run.run() == 2
+    led = run.ledger
+    assert json.loads(led.config()["config"])["annotator"] == "Oracle"  # its class name: it has no name
+    samples, labels, lstep = led.labelled()
+    # every batch was asked of the oracle, and its answers are the ledger's labels and kept sizes
+    assert [len(a) for a in oracle.asked] == [24, 16, 16]
+    for k, asked in enumerate(oracle.asked):
+        np.testing.assert_array_equal(asked, samples[lstep == k])
+    np.testing.assert_array_equal(labels, pool.labels[samples])
+    answers = led.answers()
+    assert sorted(answers) == samples.tolist()
+    s = int(samples[0])
+    assert answers[s][1:] == pytest.approx((pool.targets[s] * oracle.den).tolist(), rel=1e-6)
+    # without ground truth the pool's other labels stay unknown, and step 0 is a uniform random draw of
+    # initial_per_class x classes samples (the class-balanced set would be 8 of each)
+    unasked = np.setdiff1d(np.arange(len(pool)), samples)
+    assert (led.pool_labels()[unasked] == -1).all()
+    assert sorted(np.bincount(labels[lstep == 0], minlength=3).tolist()) != [8, 8, 8]
+    run.close()
+
+
+def test_the_simulator_as_an_object_or_ones_own_gives_the_same_ledger(tmp_path, opened):
+    """The name, the simulator and an annotator with the same name, ground truth and answers: one ledger."""
+    pool, val, test = opened["pool"], opened["val"], opened["test"]
+    cfg = tiny_config(steps=1)
+    truthful = Truthful(pool)
+    for where, annotator in (("name", "simulated"), ("object", SimulatedAnnotator(pool)), ("own", truthful)):
+        run = ActiveRun(tmp_path / where, "random", 0, cfg, pool, val, test, annotator=annotator)
+        run.run()
+        run.close()
+    assert [len(a) for a in truthful.asked] == [24, 16]
+    with (
+        Ledger(ledger_path(tmp_path / "name", "random", 0)) as a,
+        Ledger(ledger_path(tmp_path / "object", "random", 0)) as b,
+        Ledger(ledger_path(tmp_path / "own", "random", 0)) as c,
+    ):
+        assert a.config() == b.config() == c.config()
+        np.testing.assert_array_equal(a.pool_labels(), pool.labels)  # the ground truth, from the start
+        _, la, sa = a.labelled()
+        assert np.bincount(la[sa == 0]).tolist() == [8, 8, 8]  # class-balanced over it
+        for other in (b, c):
+            for x, y in zip(a.labelled(), other.labelled()):
+                np.testing.assert_array_equal(x, y)
+            np.testing.assert_array_equal(a.pool_labels(), other.pool_labels())
+            np.testing.assert_array_equal(a.array(1, "test_probs"), other.array(1, "test_probs"))
+            assert [r["accuracy"] for r in a.steps()] == [r["accuracy"] for r in other.steps()]
+            assert other.answers() == {}  # the simulator's answers give no sizes: the store's targets
+
+
+def test_a_person_answers_through_the_pending_batch(tmp_path, opened):
+    pool, val, test = opened["pool"], opened["val"], opened["test"]
+    cfg = tiny_config(steps=1)
+    run = ActiveRun(tmp_path, "softmax-entropy", 0, cfg, pool, val, test, annotator="person")
+    assert run.waits_for_person and run.annotator_name == "person"
+    with pytest.raises(ValueError, match="a person labels this run"):
+        run.run()
+    with pytest.raises(ValueError, match="answers this run's batches later"):
+        run.annotator.label(np.arange(3))
+    assert run.waiting_batch() is None
+    first = run.pending_batch()
+    assert first.step == 0 and len(first.samples) == 24 and first.score_seconds == 0.0
+    assert (run.ledger.pool_labels() == -1).all()  # no ground truth in the ledger
+    other = ActiveRun(tmp_path, "softmax-entropy", 0, cfg, pool, val, test, annotator="person")
+    mirror = other.pending_batch()  # another process takes the same batch
+    other.close()
+    assert mirror.step == 0 and mirror.samples.tolist() == first.samples.tolist()
+    oracle = Oracle(pool)
+    row = run.answer_batch(first, oracle.label(first.samples), label_seconds=np.full(24, 2.0))
+    assert row["n_labelled"] == 24 and run.ledger.finished_steps() == [0]
+    second = run.pending_batch()
+    assert second.step == 1 and len(second.samples) == 16 and second.score_seconds > 0
+    assert run.waiting_batch().samples.tolist() == second.samples.tolist()
+    assert np.isnan(second.pool_scores[first.samples]).all()
+    assert np.isfinite(second.pool_scores[second.samples]).all()
+    run.answer_batch(second, oracle.label(second.samples))
+    assert run.pending_batch() is None  # the run has all its steps
+    assert sorted(run.ledger.answers()) == sorted([*first.samples.tolist(), *second.samples.tolist()])
+    assert set(run.ledger.label_times().values()) == {2.0}
+    assert json.loads(run.ledger.config()["config"])["annotator"] == "person"
+    run.close()
+    # an older run's name for a person opens as a person, recorded as it was
+    old = ActiveRun(tmp_path / "old", "random", 0, cfg, pool, val, test, annotator="file")
+    assert old.waits_for_person and json.loads(old.ledger.config()["config"])["annotator"] == "file"
+    old.close()
+    # a run whose annotator answers at once has no pending batch; an unknown name is refused
+    sim = ActiveRun(tmp_path / "sim", "random", 0, cfg, pool, val, test, annotator=SimulatedAnnotator(pool))
+    with pytest.raises(ValueError, match=r"its annotator \(simulated\) answers every query itself"):
+        sim.pending_batch()
+    sim.close()
+    with pytest.raises(ValueError, match="unknown annotator 'robot'; known: file, person, simulated"):
+        ActiveRun(tmp_path / "robot", "random", 0, cfg, pool, val, test, annotator="robot")
