@@ -144,14 +144,15 @@ def ground_truth(annotator: Annotator) -> np.ndarray | None:
 
 
 def _write_png(path: Path, img: np.ndarray, within: Path) -> None:
-    """Write a BGR image as PNG through `core.io` (atomic, never through a link below `within`)."""
+    """Write a BGR image as PNG through `core.io` (atomic, never through a link below `within`; not
+    flushed to disk: an export is cheap to make again)."""
     import cv2
 
     def write(tmp: Path) -> None:
         if not cv2.imwrite(str(tmp), img):
             raise ValueError(f"{path}: the image could not be written")
 
-    write_atomic(path, write, within=within)
+    write_atomic(path, write, fsync=False, within=within)
 
 
 def _map_png(m: np.ndarray, path: Path, scale: int, within: Path) -> None:
@@ -236,18 +237,19 @@ def _kitti_sample_files(out: Path, s: int, fid: str, pool: Any, ds: Any, has_poi
     from kitti import write_calib, write_velodyne
 
     files = {"points": "", "calib": "", "image": "", "template": ""}
+    unflushed: dict[str, Any] = {"fsync": False, "within": out}  # atomic; cheap to make again
     if has_points:
         points = pool.frustum_points(s)
-        write_atomic(out / "velodyne" / f"{s}.bin", lambda tmp: write_velodyne(tmp, points), within=out)
+        write_atomic(out / "velodyne" / f"{s}.bin", lambda tmp: write_velodyne(tmp, points), **unflushed)
         files["points"] = f"velodyne/{s}.bin"
     if ds is None or not ds.path("calib", fid).is_file():
         return files
     calib = ds.calib(fid)
-    write_atomic(out / "calib" / f"{s}.txt", lambda tmp: write_calib(tmp, calib), within=out)
+    write_atomic(out / "calib" / f"{s}.txt", lambda tmp: write_calib(tmp, calib), **unflushed)
     files["calib"] = f"calib/{s}.txt"
     image = ds.path("image_2", fid)
     if image.is_file():
-        write_atomic(out / "image_2" / f"{s}.png", lambda tmp: shutil.copyfile(image, tmp), within=out)
+        write_atomic(out / "image_2" / f"{s}.png", lambda tmp: shutil.copyfile(image, tmp), **unflushed)
         files["image"] = f"image_2/{s}.png"
     line = label_template(pool, s, calib)
     write_text(out / "label_2" / f"{s}.txt", line + "\n", within=out)
@@ -279,7 +281,8 @@ def export_batch(
 
     Kill safe: every file is written atomically through `core.io`, ``answers.csv`` last (the export is
     complete once it is there), and the same export again after ``kill -9`` first removes the temporary
-    files the killed one left: the folder then holds what an uninterrupted export writes.
+    files the killed one left: the folder then holds what an uninterrupted export writes. The images,
+    maps and KITTI files are not flushed to disk one by one (after a power cut, export again).
     """
     out = Path(out_dir)
     if out.is_dir():

@@ -14,10 +14,11 @@ from pathlib import Path
 
 import pytest
 from label_support import make_label_run
-from test_executors import ledger_values as ledger_state
 
 from active.loop import ledger_path
 from frustal.cli import main
+
+from .test_executors import ledger_values as ledger_state
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
