@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,6 +24,8 @@ from hypothesis import strategies as st  # noqa: E402
 
 DEFAULT_EXAMPLES = 40
 SLOW_EXAMPLES = 1200
+GENERATED: Counter[str] = Counter()
+"""reader -> inputs generated in this session (conftest.py prints the count at the end)."""
 RUNS = [
     pytest.param(DEFAULT_EXAMPLES, id="bounded"),
     pytest.param(SLOW_EXAMPLES, id="long", marks=pytest.mark.slow),
@@ -84,10 +87,12 @@ def check_reader(n: int, tmp_path: Path, name: str, seed: bytes, read: Callable[
     folder = tmp_path / "in"
     folder.mkdir()
     path = folder / name
+    key = f"{_current_test()} {name}"
 
     @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
     @given(mutated(seed))
     def prop(data: bytes) -> None:
+        GENERATED[key] += 1
         path.write_bytes(data)
         before = sorted(os.listdir(folder))
         try:
@@ -96,7 +101,14 @@ def check_reader(n: int, tmp_path: Path, name: str, seed: bytes, read: Callable[
             assert name in str(e), f"{type(e).__name__} without the file's name: {e}"
         assert sorted(os.listdir(folder)) == before  # nothing written beside it
 
+    ran = GENERATED[key]
     prop()
+    assert GENERATED[key] - ran >= n // 2, f"{key}: only {GENERATED[key] - ran} of {n} inputs generated"
+
+
+def _current_test() -> str:
+    """The running test's name without its module (``test_images[long]``)."""
+    return os.environ.get("PYTEST_CURRENT_TEST", "").split("::")[-1].split(" ")[0]
 
 
 @pytest.mark.parametrize("n", RUNS)
@@ -171,6 +183,7 @@ def test_profiles_and_overrides(n, tmp_path):
     def overrides(items: list[str]) -> None:
         from active.config import load_config  # the profile + --set a run's config is built from
 
+        GENERATED["--set"] += 1
         try:
             load_config("smoke", items)
         except ValueError as e:
@@ -293,6 +306,7 @@ def test_the_labelling_api_json(n):
     @settings(max_examples=n, deadline=None, database=None, suppress_health_check=list(HealthCheck))
     @given(texts)
     def prop(body: bytes) -> None:
+        GENERATED["api json"] += 1
         try:
             obj = parse_json(body)
         except Refused as e:
