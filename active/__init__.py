@@ -6,11 +6,13 @@
   variation ratio); higher score = queried first.
 - `active.ledger`: the SQLite ledger of one run (schema in ``docs/contracts.md``).
 - `active.loop`: the loop of Alg. 1 on sample stores; `active.annotators`: simulated and file-based people.
-- `active.stores`: the two settings' sample stores (built once per run); `active.reference`: the fully
-  trained reference; `active.grid`: the run folder, the strategies x repeats cells, their scheduling, locks.
+- `active.stores`: the two settings (registered, `SETTINGS`) and their sample stores (built once per run);
+  `active.reference`: the fully trained reference; `active.grid`: the run folder and running the grid;
+  `active.cells`: a cell (strategy x repeat, or the reference), its lock and its job; `active.executors`:
+  what runs the cells (registry: `pool`, `ray`, another package's).
 - `active.cli`: ``frustal active``.
 
-Torch is imported only by the modules that train or predict (estimators, loop, reference, grid).
+Torch is imported only by the modules that train or predict (estimators, loop, reference, cells).
 """
 
 from active.queries import QUERIES, get_query, score

@@ -22,10 +22,14 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from active.annotators import PERSON_ANNOTATORS
 from active.queries import PAPER_STRATEGIES
 from detector.device import add_device_argument, apply_device_argument
+
+if TYPE_CHECKING:
+    from active.executors import Executor
 
 ACTIONS = ("query", "label")
 
@@ -96,9 +100,9 @@ def configure_active(parser: argparse.ArgumentParser) -> None:
     )
     c.add_argument(
         "--executor",
-        choices=["pool", "ray"],
         default="pool",
-        help="pool: --workers processes on this host (default); ray: each cell a Ray task (frustal[ray])",
+        help="pool: --workers processes on this host (default); ray: each cell a Ray task (frustal[ray]); "
+        "or another package's (entry point frustal.executors)",
     )
     c.add_argument("--ray-address", help="the Ray cluster (default $RAY_ADDRESS, else a local Ray)")
     c.add_argument(
@@ -121,7 +125,8 @@ def run_active(args: argparse.Namespace) -> int:
     if args.target in ACTIONS:
         if not args.run:
             raise ValueError(f"frustal active {args.target} RUN: the run folder is missing")
-        from active.grid import cell_lock, load_run
+        from active.cells import cell_lock
+        from active.grid import load_run
         from active.runs import ledger_strategy
 
         if not Path(args.run).is_dir():
@@ -150,13 +155,11 @@ def _changes_run(args: argparse.Namespace) -> bool:
 
 
 def _grid(args: argparse.Namespace) -> int:
-    from active.grid import load_run, parse_cells, run_grid, run_lock
+    from active.cells import parse_cells
+    from active.grid import GridRequest, load_run, run_grid, run_lock
 
     run_dir = Path(args.target)
-    if args.executor == "ray":
-        from active.ray_executor import import_ray
-
-        import_ray()  # not installed: say so before any store is built
+    _executor(args, args.workers or 1).check()  # e.g. Ray not installed: say so before any store is built
 
     def waiting(holder: str) -> None:
         if not args.quiet:
@@ -182,31 +185,38 @@ def _grid(args: argparse.Namespace) -> int:
     workers = args.workers if args.workers is not None else cfg.workers
     full = cfg.loop.full_reference and not args.no_full
     cells = parse_cells(args.cells, info["strategies"], info["repeats"]) if args.cells else None
-    results = run_grid(
+    request = GridRequest(
         run_dir,
         cfg,
-        info["strategies"],
+        tuple(info["strategies"]),
         info["repeats"],
         stores,
-        workers=max(1, workers),
+        executor=_executor(args, workers),
         full_reference=full,
         progress=not args.quiet,
         threads=args.threads,
-        cells=cells,
-        executor=args.executor,
-        ray_address=args.ray_address,
-        max_retries=args.max_retries,
+        cells=None if cells is None else tuple(cells),
     )
+    results = run_grid(request)
     if not args.quiet:
         print(_summary(run_dir, info))
         print(f"{len(results)} jobs done in {run_dir}")
     return 0
 
 
+def _executor(args: argparse.Namespace, workers: int) -> Executor:
+    """``--executor`` with the command's options (each executor takes those it declares)."""
+    from active.executors import make_executor
+
+    options = {"workers": max(1, workers), "ray_address": args.ray_address, "max_retries": args.max_retries}
+    return make_executor(args.executor, **options)
+
+
 def _prepare(args: argparse.Namespace, run_dir: Path) -> tuple:
     """`active.grid.prepare_run` with the command's profile and overrides, and Table II's recall."""
     from active.config import load_config
-    from active.grid import prepare_run, worker_threads
+    from active.grid import RunRequest, prepare_run
+    from active.pool_executor import worker_threads
 
     overrides = list(args.overrides)
     if args.warm_start:
@@ -225,20 +235,21 @@ def _prepare(args: argparse.Namespace, run_dir: Path) -> tuple:
     repeats = int(old.get("repeats", 3)) if args.repeats is None else args.repeats
     if repeats < 1:
         raise ValueError("--repeats must be >= 1")
-    cfg, stores, info = prepare_run(
+    request = RunRequest(
         run_dir,
-        args.data,
-        args.setting,
-        profile,
-        strategies,
-        repeats,
         cfg,
+        profile,
+        tuple(strategies),
+        repeats,
+        data=None if args.data is None else Path(args.data),
+        setting=args.setting,
         annotator="person" if args.annotator == "file" else args.annotator,
         workers=max(1, workers),
         progress=not args.quiet,
-        stores_from=args.stores,
+        stores_from=None if args.stores is None else Path(args.stores),
         pool_split=args.pool_split,
     )
+    cfg, stores, info = prepare_run(request)
     recall = info["setting"] == "pretrained" and info.get("data") and not (run_dir / "recall.json").is_file()
     if recall and info["annotator"] not in PERSON_ANNOTATORS:
         # Table II of the report: the detector's recall on the test split (one more detector pass)

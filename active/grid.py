@@ -1,5 +1,4 @@
-"""The experiment grid: the run folder, its cells (strategy x repeat, and the reference), their locks and
-the executors that run them.
+"""The experiment grid: the run folder and running its cells.
 
 Run folder (``docs/contracts.md``)::
 
@@ -12,11 +11,8 @@ Run folder (``docs/contracts.md``)::
     RUN/.lock                         held while a command prepares the folder (stores, run.json, recall)
     RUN/locks/<cell>.lock             held by the process that runs the cell (`active.locks`)
 
-A cell is one (strategy, repeat) loop, or ``full``, the fully trained reference; each writes only its own
-ledger (or ``RUN/full/``), so cells run in any order, on any host that sees the folder, each at most once
-at a time. Executors (`EXECUTORS`): ``pool``, parallel worker processes here (``--workers``), each with
-``cores // workers`` torch threads (``--threads`` sets it: two grids side by side on one machine should
-split the cores between them); ``ray``, a Ray task per cell (`active.ray_executor`). Ensembles are
+`prepare_run` makes or resumes the folder (a `RunRequest`); `run_grid` runs its cells (`active.cells`) on
+an executor (a `GridRequest`; `active.executors`: ``pool``, ``ray``, or another package's). Ensembles are
 submitted first (the longest). Progress is read from the ledgers themselves, so it needs no messages from
 the workers and shows exactly what a resumed run would find.
 """
@@ -28,35 +24,22 @@ import json
 import os
 import sys
 import time
-import traceback
-from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, wait
+from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from active.cells import Cell, CellJob, cell_name, grid_cells, refuse_busy_cells
 from active.config import ActiveConfig, consistent, to_dict
-from active.locks import LockBusy, busy_holder, file_lock, holder_id
-from active.loop import ActiveRun, ledger_path
+from active.executors import Executor
+from active.locks import LockBusy, file_lock
+from active.loop import ledger_path
+from active.pool_executor import PoolExecutor
 from active.queries import parse_strategy
-from active.reference import train_full_reference
 from active.stores import STORE_NAMES, build_stores
 from core.io import json_types, write_json
 from core.ledger_schema import RESUMABLE_LOOP_KEYS, comparable_config
-from core.registry import Registry
-from core.workers import usable_cores
-
-
-def worker_threads(workers: int, threads: int = 0, cores: int | None = None) -> int:
-    """Torch intra-op threads of each grid worker: `threads` when > 0, else the cores this process may
-    use shared out, ``max(1, cores // workers)``. Another busy process on the machine is not seen, so two
-    grids side by side each take every core unless told (4 threads on 2 cores ran 3x slower)."""
-    if threads < 0:
-        raise ValueError(f"threads must be >= 0 (0 = cores // workers), got {threads}")
-    if threads > 0:
-        return threads
-    return max(1, (usable_cores() if cores is None else cores) // max(1, workers))
 
 
 def _changed_keys(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
@@ -88,62 +71,11 @@ def _config_diff(info: dict[str, Any], cfg: ActiveConfig) -> list[str]:
     return _changed_keys(comparable_config(have), comparable_config(now))
 
 
-# --- jobs ---------------------------------------------------------------------------------------
-
-
-# --- cells ---------------------------------------------------------------------------------------
-
-#: A grid cell: (strategy, repeat); ``("full", 0)`` is the fully trained reference.
-Cell = tuple[str, int]
-FULL: Cell = ("full", 0)
-
-
-def cell_name(cell: Cell) -> str:
-    """The cell's file stem: ``<strategy>__r<repeat>`` (its ledger, log, lock, checkpoints) or ``full``."""
-    return "full" if cell[0] == "full" else f"{cell[0]}__r{cell[1]}"
-
-
-def cell_label(cell: Cell) -> str:
-    """The cell as ``--cells`` names it: ``<strategy>/<repeat>`` or ``full``."""
-    return "full" if cell[0] == "full" else f"{cell[0]}/{cell[1]}"
-
-
-def grid_cells(strategies: Sequence[str], repeats: int, full_reference: bool) -> list[Cell]:
-    """Every cell of a grid: strategies x repeats, then the reference."""
-    cells: list[Cell] = [(s, r) for s in strategies for r in range(repeats)]
-    return [*cells, FULL] if full_reference else cells
-
-
-def parse_cells(spec: str, strategies: Sequence[str], repeats: int) -> list[Cell]:
-    """``"random/0,mc-mi/2,full"`` -> cells of a run with these strategies and repeats (order kept,
-    duplicates dropped); a cell the run does not have is a ValueError naming it and the run's cells."""
-    cells: list[Cell] = []
-    for item in (x.strip() for x in spec.split(",")):
-        if not item:
-            continue
-        if item == "full":
-            cell = FULL
-        else:
-            strategy, sep, rep = item.rpartition("/")
-            if not sep or not rep.isdigit() or strategy not in strategies or int(rep) >= repeats:
-                raise ValueError(
-                    f"--cells: no cell {item!r} in this run; it has <strategy>/<repeat> with strategies "
-                    f"{', '.join(strategies)} and repeats 0..{repeats - 1}, and full"
-                )
-            cell = (strategy, int(rep))
-        if cell not in cells:
-            cells.append(cell)
-    if not cells:
-        raise ValueError("--cells: no cell named (e.g. --cells random/0,mc-mi/2,full)")
-    return cells
+# --- the run folder ------------------------------------------------------------------------------
 
 
 class RunInUse(LockBusy):
     """Another live process is preparing this RUN folder (its stores, run.json)."""
-
-
-class CellInUse(LockBusy):
-    """Another live process, on this host or another, is running this cell."""
 
 
 def run_lock(
@@ -159,105 +91,30 @@ def run_lock(
     return file_lock(Path(run_dir) / ".lock", busy, wait=wait, waiting=waiting)
 
 
-def cell_lock_path(run_dir: str | Path, cell: Cell) -> Path:
-    return Path(run_dir) / "locks" / f"{cell_name(cell)}.lock"
-
-
-def cell_lock(run_dir: str | Path, cell: Cell, wait: float = 0.0) -> AbstractContextManager[None]:
-    """``RUN/locks/<cell>.lock``, held by the process that runs the cell (the only writer of its ledger,
-    or of ``RUN/full/``). Raises `CellInUse` naming the cell and its holder after ``wait`` s."""
-
-    def busy(holder: str) -> CellInUse:
-        return CellInUse(f"{run_dir}: cell {cell_label(cell)} is being run by {holder}", holder)
-
-    return file_lock(cell_lock_path(run_dir, cell), busy, wait=wait)
-
-
-def refuse_busy_cells(run_dir: str | Path, cells: Sequence[Cell]) -> None:
-    """Raise `CellInUse` naming every cell of ``cells`` another live process runs now (nothing started
-    yet); the cells take their locks for real when they start."""
-    busy = [(c, h) for c in cells if (h := busy_holder(cell_lock_path(run_dir, c))) is not None]
-    if busy:
-        names = ", ".join(f"{cell_label(c)} ({h})" for c, h in busy)
-        raise CellInUse(f"{run_dir}: cells being run by another process: {names}", busy[0][1])
-
-
-# --- running one cell ----------------------------------------------------------------------------
-
-
-def run_job(
-    run_dir: str,
-    job: Cell,
-    cfg: ActiveConfig,
-    stores: dict[str, str],
-    threads: int,
-    annotator: str = "simulated",
-    device: str | None = None,
-    lock_wait: float = 0.0,
-) -> dict[str, Any]:
-    """One grid cell in a worker process: the loop of (strategy, repeat), or the full reference, holding
-    the cell's lock (`cell_lock`, waiting ``lock_wait`` s for a previous holder). ``device``: this
-    process's ``$FRUSTAL_DEVICE`` (a Ray task on another node does not inherit the command's)."""
-    import torch
-
-    from frustum.store import open_store
-
-    if device is not None:
-        os.environ["FRUSTAL_DEVICE"] = device
-    if threads > 0:
-        torch.set_num_threads(threads)
-    with cell_lock(run_dir, job, wait=lock_wait):
-        log_path = Path(run_dir) / "logs" / f"{cell_name(job)}.log"
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        with open(log_path, "a") as logf:
-
-            def log(msg: str) -> None:
-                logf.write(f"{time.strftime('%H:%M:%S')} {msg}\n")
-                logf.flush()
-
-            log(f"{cell_name(job)}: {torch.get_num_threads()} torch threads ({holder_id()})")
-            try:
-                if job[0] == "full":
-                    m = train_full_reference(run_dir, cfg, stores, threads=0)
-                    log(f"full reference: accuracy {m['accuracy']:.4f} mse {m['mse']:.5f}")
-                    return {"job": "full", "seconds": time.perf_counter() - t0, "accuracy": m["accuracy"]}
-                pool, val, test = (open_store(stores[n]) for n in STORE_NAMES)
-                run = ActiveRun(run_dir, job[0], job[1], cfg, pool, val, test, annotator=annotator, log=log)
-                try:
-                    last = run.run()
-                finally:
-                    run.close()
-                return {"job": cell_name(job), "seconds": time.perf_counter() - t0, "last_step": last}
-            except BaseException:
-                log(traceback.format_exc())
-                raise
+# --- running the grid ----------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
-class CellJob:
-    """What every cell of one grid runs with; picklable and small (the stores travel as paths, each task
-    reads them from the run folder). ``job(cell)`` runs one cell (`run_job`)."""
+class GridRequest:
+    """A grid to run (`run_grid`): the run's resolved config, strategies, repeats and stores (paths by
+    name, as `prepare_run` returns them), and the executor that runs its cells.
 
-    run_dir: str
+    full_reference: the reference cell too (when ``cells`` is None); annotator: the run's; progress: bars
+    (a terminal) or a line per finished step; threads: torch threads per cell (0: the executor's
+    share); cells: only these cells (None: every (strategy, repeat), and the reference with
+    `full_reference`)."""
+
+    run_dir: Path
     cfg: ActiveConfig
-    stores: dict[str, str]
-    threads: int
+    strategies: tuple[str, ...]
+    repeats: int
+    stores: Mapping[str, Path]
+    executor: Executor = field(default_factory=PoolExecutor)
+    full_reference: bool = True
     annotator: str = "simulated"
-    device: str | None = None
-    lock_wait: float = 0.0
-
-    def __call__(self, cell: Cell) -> dict[str, Any]:
-        return run_job(
-            self.run_dir,
-            cell,
-            self.cfg,
-            self.stores,
-            self.threads,
-            self.annotator,
-            device=self.device,
-            lock_wait=self.lock_wait,
-        )
+    progress: bool = True
+    threads: int = 0
+    cells: tuple[Cell, ...] | None = None
 
 
 def _job_cost(job: Cell, cfg: ActiveConfig) -> float:
@@ -285,102 +142,17 @@ def _finished_steps(run_dir: Path, job: Cell) -> int:
         return 0
 
 
-# --- executors -----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ExecutorOptions:
-    """workers: the process pool's size (1: the cells one after another in this process). ray_address:
-    a Ray cluster's address (None: ``$RAY_ADDRESS``, else a local Ray started for the grid). max_retries:
-    how often Ray reruns a cell whose worker process died (it goes on from its last finished step)."""
-
-    workers: int = 1
-    ray_address: str | None = None
-    max_retries: int = 3
-
-
-#: An executor runs cells: ``(cells, job, poll, options) -> (results, errors)``; it calls ``poll()``
-#: every few seconds (the progress, read from the ledgers) and keeps going when a cell fails.
-Executor = Callable[
-    [Sequence[Cell], CellJob, Callable[[], None], ExecutorOptions], tuple[list[dict[str, Any]], list[str]]
-]
-EXECUTORS: Registry[Executor] = Registry("executor")
-
-
-@EXECUTORS.register("pool")
-def run_in_pool(
-    cells: Sequence[Cell], job: CellJob, poll: Callable[[], None], options: ExecutorOptions
-) -> tuple[list[dict[str, Any]], list[str]]:
-    """The embedded executor: ``options.workers`` spawned processes on this host (1: this process)."""
-    results: list[dict[str, Any]] = []
-    errors: list[str] = []
-    if options.workers <= 1:
-        for c in cells:
-            poll()
-            try:
-                results.append(job(c))
-            except Exception as e:  # keep going: the other cells are independent
-                errors.append(f"{cell_name(c)}: {type(e).__name__}: {e}")
-        poll()
-        return results, errors
-    import multiprocessing as mp
-
-    from core.workers import process_pool
-
-    with process_pool(options.workers, mp.get_context("spawn")) as ex:
-        futs: dict[Future, Cell] = {ex.submit(job, c): c for c in cells}
-        pending = set(futs)
-        while pending:
-            done, pending = wait(pending, timeout=2.0, return_when=FIRST_COMPLETED)
-            poll()
-            for f in done:
-                try:
-                    results.append(f.result())
-                except Exception as e:
-                    errors.append(f"{cell_name(futs[f])}: {type(e).__name__}: {e}")
-    return results, errors
-
-
-@EXECUTORS.register("ray")
-def run_on_ray(
-    cells: Sequence[Cell], job: CellJob, poll: Callable[[], None], options: ExecutorOptions
-) -> tuple[list[dict[str, Any]], list[str]]:
-    """Each cell a Ray task (`active.ray_executor`; Ray is imported only here)."""
-    from active.ray_executor import run_cells
-
-    return run_cells(cells, job, poll, options)
-
-
-def run_grid(
-    run_dir: str | Path,
-    cfg: ActiveConfig,
-    strategies: Sequence[str],
-    repeats: int,
-    stores: dict[str, Path],
-    workers: int = 1,
-    full_reference: bool = True,
-    annotator: str = "simulated",
-    progress: bool = True,
-    threads: int = 0,
-    cells: Sequence[Cell] | None = None,
-    executor: str = "pool",
-    ray_address: str | None = None,
-    max_retries: int = 3,
-) -> list[dict[str, Any]]:
-    """Run the grid's cells on ``executor`` ("pool": ``workers`` processes here; "ray": a Ray task each);
-    each resumes what its ledger holds.
-
-    cells: which cells (default: every (strategy, repeat), and the reference with `full_reference`).
-    threads: torch threads per cell (0: the pool's `worker_threads`, Ray's ``cfg.num_cpus``).
-    A cell another live process runs (`cell_lock`) is refused before anything starts (`CellInUse`)."""
-    run_dir = Path(run_dir)
-    run_cells = list(cells) if cells is not None else grid_cells(strategies, repeats, full_reference)
-    executor_fn = EXECUTORS.get(executor)
-    if executor == "ray":
-        threads = threads if threads > 0 else max(1, int(cfg.num_cpus))
-        lock_wait = 120.0  # a retry after its node died: the dead node's NFS locks outlive it ~90 s
-    else:
-        threads, lock_wait = worker_threads(workers, threads), 0.0
+def run_grid(request: GridRequest) -> list[dict[str, Any]]:
+    """Run the request's cells on its executor; each resumes what its ledger holds. A cell another live
+    process runs (`active.cells.cell_lock`) is refused before anything starts (`CellInUse`); a failed cell
+    does not stop the others, and the grid then raises a RuntimeError naming every failed one."""
+    req = request
+    run_dir, cfg, executor = Path(req.run_dir), req.cfg, req.executor
+    run_cells = (
+        list(req.cells)
+        if req.cells is not None
+        else grid_cells(req.strategies, req.repeats, req.full_reference)
+    )
     refuse_busy_cells(run_dir, run_cells)
     from tqdm import tqdm
 
@@ -389,12 +161,13 @@ def run_grid(
     job = CellJob(
         str(run_dir),
         cfg,
-        {k: str(v) for k, v in stores.items()},
-        threads,
-        annotator,
+        {k: str(v) for k, v in req.stores.items()},
+        executor.threads(req.threads, cfg),
+        req.annotator,
         device=os.environ.get("FRUSTAL_DEVICE"),
-        lock_wait=lock_wait,
+        lock_wait=executor.lock_wait,
     )
+    progress = req.progress
     tty = progress and sys.stderr.isatty()
     bars = {
         j: tqdm(
@@ -421,7 +194,7 @@ def run_grid(
                 shown[j] = n
 
     try:
-        results, errors = executor_fn(jobs, job, poll, ExecutorOptions(workers, ray_address, max_retries))
+        results, errors = executor.run(jobs, job, poll)
     finally:
         for b in bars.values():
             b.close()
@@ -435,64 +208,87 @@ def run_grid(
 # --- run.json -----------------------------------------------------------------------------------
 
 
-def prepare_run(
-    run_dir: str | Path,
-    data: str | Path | None,
-    setting: str | None,
-    profile: str,
-    strategies: Sequence[str],
-    repeats: int,
-    cfg: ActiveConfig,
-    annotator: str = "simulated",
-    workers: int = 1,
-    progress: bool = True,
-    stores_from: str | Path | None = None,
-    pool_split: str | None = None,
-) -> tuple[ActiveConfig, dict[str, Path], dict[str, Any]]:
-    """Create or resume RUN: stores, resolved config, run.json. An existing run must have the same data,
-    setting and config (strategies and repeats may grow); it keeps its annotator and pool split, and a run
-    made without the fully trained reference (``loop.full_reference`` false) stays without it.
-    pool_split: a person labels the second setting's pool drawn from this split's unlabelled frames
-    (`active.stores.build_stores`)."""
+@dataclass(frozen=True)
+class RunRequest:
+    """A run folder to make or resume (`prepare_run`).
+
+    data: the KITTI-layout dataset (a new run; None: the run's, or the stores'); setting: ``perfect`` |
+    ``pretrained`` (None: the run's); profile: the profile's name, recorded; cfg: the config from it and
+    the overrides, not yet resolved for the stores' classes; annotator: ``simulated`` | ``person`` (a
+    resumed run keeps its own); workers: extraction processes; stores_from: a folder with ready pool/,
+    val/, test/ stores (none built); pool_split: a person labels the second setting's pool drawn from this
+    split's unlabelled frames (`active.stores.build_stores`)."""
+
+    run_dir: Path
+    cfg: ActiveConfig
+    profile: str
+    strategies: tuple[str, ...]
+    repeats: int
+    data: Path | None = None
+    setting: str | None = None
+    annotator: str = "simulated"
+    workers: int = 1
+    progress: bool = True
+    stores_from: Path | None = None
+    pool_split: str | None = None
+
+
+def _resumed(req: RunRequest, old: dict[str, Any], rj: Path) -> RunRequest:
+    """The request against the existing run whose run.json (``rj``) holds ``old``: the run's data, stores
+    and setting where the request names none, and its annotator and pool split. Another setting, pool
+    split or config is a ValueError saying which."""
+    setting = req.setting or old["setting"]
+    if req.pool_split not in (None, old.get("pool_split")):
+        raise ValueError(f"{rj}: this run's pool is split {old.get('pool_split')!r}, not {req.pool_split!r}")
+    if old["setting"] != setting:
+        raise ValueError(f"{rj}: this run is setting {old['setting']!r}, not {setting!r}")
+    # before the stores: a forgotten --set must not read as stores built for another run
+    diff = _config_diff(old, req.cfg)
+    if diff:
+        raise ValueError(
+            f"{rj}: the run was made with another config ({'; '.join(diff)}); repeat the --profile and "
+            "--set it was made with, or use a new RUN (only workers and "
+            + ", ".join(f"loop.{k}" for k in RESUMABLE_LOOP_KEYS)
+            + " may change on a resume)"
+        )
+    data, stores_from = req.data or old.get("data"), req.stores_from or old.get("stores_from")
+    return dataclasses.replace(
+        req,
+        data=None if data is None else Path(data),
+        stores_from=None if stores_from is None else Path(stores_from),
+        setting=setting,
+        annotator=old.get("annotator", req.annotator),
+        pool_split=old.get("pool_split"),
+    )
+
+
+def prepare_run(request: RunRequest) -> tuple[ActiveConfig, dict[str, Path], dict[str, Any]]:
+    """Create or resume RUN: stores, resolved config, run.json; returns (the resolved config, the stores'
+    paths by name, run.json's content). An existing run must have the same data, setting and config
+    (strategies and repeats may grow); it keeps its annotator and pool split, and a run made without the
+    fully trained reference (``loop.full_reference`` false) stays without it."""
     from active.annotators import PERSON_ANNOTATORS
     from core.version import __version__
     from frustum.store import open_store
 
-    run_dir = Path(run_dir)
+    run_dir = Path(request.run_dir)
     rj = run_dir / "run.json"
     old = json.loads(rj.read_text()) if rj.is_file() else None
-    if old is not None:
-        data = data or old.get("data")
-        stores_from = stores_from or old.get("stores_from")
-        setting = setting or old["setting"]
-        annotator = old.get("annotator", annotator)
-        if pool_split not in (None, old.get("pool_split")):
-            raise ValueError(f"{rj}: this run's pool is split {old.get('pool_split')!r}, not {pool_split!r}")
-        pool_split = old.get("pool_split")
-        if old["setting"] != setting:
-            raise ValueError(f"{rj}: this run is setting {old['setting']!r}, not {setting!r}")
-        # before the stores: a forgotten --set must not read as stores built for another run
-        diff = _config_diff(old, cfg)
-        if diff:
-            raise ValueError(
-                f"{rj}: the run was made with another config ({'; '.join(diff)}); repeat the --profile and "
-                "--set it was made with, or use a new RUN (only workers and "
-                + ", ".join(f"loop.{k}" for k in RESUMABLE_LOOP_KEYS)
-                + " may change on a resume)"
-            )
+    req = request if old is None else _resumed(request, old, rj)
+    data, setting, stores_from, pool_split = req.data, req.setting, req.stores_from, req.pool_split
     if stores_from is not None and data is None:
-        data = open_store(Path(stores_from) / "pool").meta.get("data")
+        data = open_store(stores_from / "pool").meta.get("data")
     if setting is None or (data is None and stores_from is None):
         raise ValueError("a new run needs --data DATA (or --stores DIR) and --setting perfect|pretrained")
-    for s in strategies:
+    for s in req.strategies:
         parse_strategy(s)
-    person = annotator in PERSON_ANNOTATORS
+    person = req.annotator in PERSON_ANNOTATORS
     if pool_split is not None and not person:
         raise ValueError("--pool-split: its frames have no labels, a person labels them: --annotator person")
     if pool_split is not None and stores_from is not None:
         raise ValueError("--pool-split builds the run's stores: it cannot be given with --stores")
     if stores_from is not None:  # stores built elsewhere (shared between runs, or hand-made)
-        stores = {n: Path(stores_from) / n for n in STORE_NAMES}
+        stores = {n: stores_from / n for n in STORE_NAMES}
         for p in stores.values():
             st = open_store(p)
             if st.meta.get("setting") not in (None, setting):
@@ -502,33 +298,33 @@ def prepare_run(
             run_dir / "stores",
             data,
             setting,
-            cfg,
-            workers=workers,
-            progress=progress,
+            req.cfg,
+            workers=req.workers,
+            progress=req.progress,
             pool_split=pool_split,
             keep_points=person,
         )
     pool = open_store(stores["pool"])
-    cfg = consistent(cfg, num_classes=len(pool.class_names), setting=setting)
+    cfg = consistent(req.cfg, num_classes=len(pool.class_names), setting=setting)
     if old is not None and not old["config"]["loop"].get("full_reference", True):
         # resumable, but a resume must not train the reference the run was made without
         cfg = dataclasses.replace(cfg, loop=dataclasses.replace(cfg.loop, full_reference=False))
-    cfg_dict = json_types(to_dict(cfg))
+    strategies, repeats = list(req.strategies), int(req.repeats)
     if old is not None:
         strategies = list(dict.fromkeys([*old["strategies"], *strategies]))
-        repeats = max(int(old["repeats"]), int(repeats))
+        repeats = max(int(old["repeats"]), repeats)
     info = {
         "setting": setting,
-        "profile": profile,
-        "strategies": list(strategies),
-        "repeats": int(repeats),
+        "profile": req.profile,
+        "strategies": strategies,
+        "repeats": repeats,
         "stores": {k: str(v.resolve()) for k, v in stores.items()},
-        "config": cfg_dict,
+        "config": json_types(to_dict(cfg)),
         "frustal_version": __version__,
         "data": None if data is None else str(Path(data).resolve()),
-        "annotator": annotator,
+        "annotator": req.annotator,
         "pool_split": pool_split,
-        "stores_from": None if stores_from is None else str(Path(stores_from).resolve()),
+        "stores_from": None if stores_from is None else str(stores_from.resolve()),
         "pool_size": len(pool),
         "class_names": list(pool.class_names),
     }

@@ -19,19 +19,25 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol
 
 import numpy as np
 
 from active.config import ActiveConfig
 from core.io import json_types, write_json
 from core.ledger_schema import with_added_keys
+from core.registry import Registry
+
+if TYPE_CHECKING:
+    from frustum.config import ExtractConfig
+    from frustum.store import SampleStore
 
 STORE_NAMES = ("pool", "val", "test")
 
 
-def _subset_store(src: Any, idx: np.ndarray, out: Path, extra_meta: dict[str, Any]) -> None:
+def _subset_store(src: SampleStore, idx: np.ndarray, out: Path, extra_meta: dict[str, Any]) -> None:
     from frustum.store import gather_points, write_store
 
     idx = np.sort(np.asarray(idx, dtype=np.int64))
@@ -55,6 +61,172 @@ def _cap(idx: np.ndarray, cap: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(idx, size=cap, replace=False)) if 0 < cap < len(idx) else np.sort(idx)
 
 
+@dataclass(frozen=True)
+class StorePart:
+    """One of a run's stores as a setting draws it: the rows ``indices`` of the store ``source``, and what
+    the subset's meta.json adds to the source's (its split and role)."""
+
+    source: SampleStore
+    indices: np.ndarray
+    meta: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class StoreBuild:
+    """What a setting builds its stores from: the dataset, the folder its stores and intermediate stores
+    go to, the run's config (``cfg.extract`` with the setting already set as ``extract``), and how
+    (extraction processes, progress bars, a person's pool split, the pool's frustum points)."""
+
+    data: Path
+    stores_dir: Path
+    cfg: ActiveConfig
+    extract: ExtractConfig
+    workers: int = 1
+    progress: bool = True
+    pool_split: str | None = None
+    keep_points: bool = False
+
+    def extracted(
+        self,
+        name: str,
+        source: str,
+        split: str,
+        role: str | None = None,
+        normalisers_from: Path | None = None,
+        keep_points: bool = False,
+    ) -> SampleStore:
+        """``stores_dir/name``: the frustum samples of the proposals of ``source`` on the frames of
+        ``split`` (`frustum.pipeline.extract_store`, capped at ``data.max_frames``), extracted unless a
+        previous build left it whole. role: the store's role (None: the extract config's);
+        normalisers_from: a store whose normalisers it uses; keep_points: it keeps the frustum points."""
+        from frustum.pipeline import extract_store
+        from frustum.store import open_store
+
+        path = self.stores_dir / name
+        if not (path / "meta.json").is_file():
+            extract_store(
+                self.data,
+                path,
+                self.extract if role is None else dataclasses.replace(self.extract, role=role),
+                source,
+                split=split,
+                workers=self.workers,
+                normalisers_from=normalisers_from,
+                limit=self.cfg.data.max_frames or None,
+                overwrite=True,
+                progress=self.progress,
+                keep_points=keep_points,
+            )
+        return open_store(path)
+
+
+class Setting(Protocol):
+    """One of the paper's two settings: where a run's pool, val and test samples come from."""
+
+    @property
+    def extract_setting(self) -> str:
+        """How its frustum samples are labelled (`frustum.config.ExtractConfig.setting`): ``perfect``
+        (ground-truth boxes) or ``pretrained`` (detector boxes mined by IoU)."""
+        ...
+
+    @property
+    def unlabelled_pool(self) -> bool:
+        """Whether its pool may come from frames without labels (``pool_split``: a person labels it)."""
+        ...
+
+    def parts(self, build: StoreBuild, rng: np.random.Generator) -> dict[str, StorePart]:
+        """The pool, val and test stores (`STORE_NAMES`) as subsets of stores it extracts; the random
+        choices are drawn from ``rng`` (seeded by ``data.split_seed``), in a fixed order."""
+        ...
+
+
+#: the settings by name (``frustal active --setting``)
+SETTINGS: Registry[Setting] = Registry("setting")
+
+
+@dataclass(frozen=True)
+class PerfectSetting:
+    """The first setting: every labelled object's ground-truth box is a proposal (the five paper classes);
+    the samples are split at random into pool / val / test by ``data.perfect_split``, each capped at
+    ``data.pool_max`` / ``val_max`` / ``test_max``."""
+
+    extract_setting: ClassVar[str] = "perfect"
+    unlabelled_pool: ClassVar[bool] = False
+
+    def parts(self, build: StoreBuild, rng: np.random.Generator) -> dict[str, StorePart]:
+        dc = build.cfg.data
+        src = build.extracted("_all", "gt", "all", keep_points=build.keep_points)
+        n = len(src)
+        perm = rng.permutation(n)
+        f_pool, f_val, f_test = dc.perfect_split
+        tot = f_pool + f_val + f_test
+        n_val, n_test = round(n * f_val / tot), round(n * f_test / tot)
+        split = {"val": perm[:n_val], "test": perm[n_val : n_val + n_test], "pool": perm[n_val + n_test :]}
+        caps = {"pool": dc.pool_max, "val": dc.val_max, "test": dc.test_max}
+        return {
+            name: StorePart(
+                src, _cap(split[name], caps[name], rng), {"split": f"perfect:{name}", "al_role": name}
+            )
+            for name in STORE_NAMES
+        }
+
+
+@dataclass(frozen=True)
+class PretrainedSetting:
+    """The second setting: the image detector's proposals (``data.pretrained_source``) at or above
+    ``data.pretrained_min_score``. The ``train_split`` frames give the pool, but for a
+    ``pretrained_val_fraction`` of them that validate; ``test_split`` the test store, with the pool's
+    normalisers. With a ``pool_split`` the pool is every proposal on that split's unlabelled frames and
+    every labelled train frame validates (module doc)."""
+
+    extract_setting: ClassVar[str] = "pretrained"
+    unlabelled_pool: ClassVar[bool] = True
+
+    def parts(self, build: StoreBuild, rng: np.random.Generator) -> dict[str, StorePart]:
+        dc, spec, pool_split = build.cfg.data, build.cfg.data.pretrained_source, build.pool_split
+        trainp = build.stores_dir / "_train"
+        keep_train_points = build.keep_points and pool_split is None
+        tr = build.extracted("_train", spec, dc.train_split, role="pool", keep_points=keep_train_points)
+        te = build.extracted("_test", spec, dc.test_split, role="test", normalisers_from=trainp)
+        un = None
+        if pool_split is not None:
+            un = build.extracted(
+                "_unlabelled",
+                spec,
+                pool_split,
+                "unlabelled",
+                normalisers_from=trainp,
+                keep_points=build.keep_points,
+            )
+        # the operating point: the detector's proposals at or above pretrained_min_score (all at 0)
+        in_tr = tr.table["score"] >= dc.pretrained_min_score
+        in_te = te.table["score"] >= dc.pretrained_min_score
+        frames = np.unique(tr.table["frame_id"][in_tr])
+        val_frames = (
+            rng.choice(frames, size=max(1, round(len(frames) * dc.pretrained_val_fraction)), replace=False)
+            if len(frames) > 1
+            else frames[:0]
+        )
+        is_val = np.isin(tr.table["frame_id"], val_frames)
+        pool_idx = _cap(np.flatnonzero(~is_val & in_tr), dc.pool_max, rng)
+        val_idx = _cap(np.flatnonzero(is_val & in_tr), dc.val_max, rng)
+        test_idx = _cap(np.flatnonzero(in_te), dc.test_max, rng)
+        pool = StorePart(tr, pool_idx, {"al_role": "pool"})
+        if un is not None:  # every labelled train frame validates; the pool is unlabelled
+            pool_idx = _cap(np.flatnonzero(un.table["score"] >= dc.pretrained_min_score), dc.pool_max, rng)
+            val_idx = _cap(np.flatnonzero(in_tr), dc.val_max, rng)
+            pool = StorePart(un, pool_idx, {"al_role": "pool"})
+        return {
+            "pool": pool,
+            "val": StorePart(tr, val_idx, {"al_role": "val"}),
+            "test": StorePart(te, test_idx, {"al_role": "test"}),
+        }
+
+
+SETTINGS.register("perfect", PerfectSetting())
+SETTINGS.register("pretrained", PretrainedSetting())
+
+
 def build_stores(
     stores_dir: str | Path,
     data: str | Path,
@@ -65,26 +237,28 @@ def build_stores(
     pool_split: str | None = None,
     keep_points: bool = False,
 ) -> dict[str, Path]:
-    """Build (or reuse) the pool, val and test stores of ``setting`` under ``stores_dir``.
+    """Build (or reuse) the pool, val and test stores of ``setting`` (`SETTINGS`) under ``stores_dir``.
 
     pool_split: the second setting's pool from this split's unlabelled frames (module doc); keep_points:
     the pool keeps its frustum points (a person labels it). Reuse requires the same data, setting and
     store-relevant config (``RUN/stores/build.json``); a different one is a ValueError (use another
     folder). Returns {name: path}.
     """
-    from frustum.pipeline import extract_store
     from frustum.store import open_store
 
+    chosen = SETTINGS.get(setting)
     stores_dir = Path(stores_dir)
+    extract = dataclasses.replace(cfg.extract, setting=chosen.extract_setting)
     recipe = {
         "data": str(Path(data).resolve()),
         "setting": setting,
         "data_config": dataclasses.asdict(cfg.data),
-        "extract": dataclasses.asdict(dataclasses.replace(cfg.extract, setting=setting)),
+        "extract": dataclasses.asdict(extract),
     }
     if pool_split is not None:  # only where set: the recipes of the other runs stay as they were
-        if setting != "pretrained":
-            raise ValueError("--pool-split needs --setting pretrained (proposals of the image detector)")
+        if not chosen.unlabelled_pool:
+            takes = " | ".join(n for n in SETTINGS.names() if SETTINGS.get(n).unlabelled_pool)
+            raise ValueError(f"--pool-split needs --setting {takes} (proposals of the image detector)")
         from kitti import KittiDataset
 
         ds = KittiDataset(data)
@@ -114,105 +288,19 @@ def build_stores(
                 open_store(p)  # validates
             return paths
     stores_dir.mkdir(parents=True, exist_ok=True)
-    dc = cfg.data
-    ex = dataclasses.replace(cfg.extract, setting=setting)
-    limit = dc.max_frames or None
-    rng = np.random.default_rng(dc.split_seed)
-    if setting == "perfect":
-        allp = stores_dir / "_all"
-        if not (allp / "meta.json").is_file():
-            extract_store(
-                data,
-                allp,
-                ex,
-                "gt",
-                split="all",
-                workers=workers,
-                limit=limit,
-                overwrite=True,
-                progress=progress,
-                keep_points=keep_points,
-            )
-        src = open_store(allp)
-        n = len(src)
-        perm = rng.permutation(n)
-        f_pool, f_val, f_test = dc.perfect_split
-        tot = f_pool + f_val + f_test
-        n_val, n_test = round(n * f_val / tot), round(n * f_test / tot)
-        parts = {"val": perm[:n_val], "test": perm[n_val : n_val + n_test], "pool": perm[n_val + n_test :]}
-        caps = {"pool": dc.pool_max, "val": dc.val_max, "test": dc.test_max}
-        for name in STORE_NAMES:
-            idx = _cap(parts[name], caps[name], rng)
-            _subset_store(src, idx, paths[name], {"split": f"perfect:{name}", "al_role": name})
-    elif setting == "pretrained":
-        trainp, testp = stores_dir / "_train", stores_dir / "_test"
-        spec = dc.pretrained_source
-        if not (trainp / "meta.json").is_file():
-            extract_store(
-                data,
-                trainp,
-                dataclasses.replace(ex, role="pool"),
-                spec,
-                split=dc.train_split,
-                workers=workers,
-                limit=limit,
-                overwrite=True,
-                progress=progress,
-                keep_points=keep_points and pool_split is None,
-            )
-        if not (testp / "meta.json").is_file():
-            extract_store(
-                data,
-                testp,
-                dataclasses.replace(ex, role="test"),
-                spec,
-                split=dc.test_split,
-                workers=workers,
-                limit=limit,
-                normalisers_from=trainp,
-                overwrite=True,
-                progress=progress,
-            )
-        unl = stores_dir / "_unlabelled"
-        if pool_split is not None and not (unl / "meta.json").is_file():
-            extract_store(
-                data,
-                unl,
-                dataclasses.replace(ex, role="unlabelled"),
-                spec,
-                split=pool_split,
-                workers=workers,
-                limit=limit,
-                normalisers_from=trainp,
-                overwrite=True,
-                progress=progress,
-                keep_points=keep_points,
-            )
-        tr, te = open_store(trainp), open_store(testp)
-        # the operating point: the detector's proposals at or above pretrained_min_score (all at 0)
-        in_tr = tr.table["score"] >= dc.pretrained_min_score
-        in_te = te.table["score"] >= dc.pretrained_min_score
-        frames = np.unique(tr.table["frame_id"][in_tr])
-        val_frames = (
-            rng.choice(frames, size=max(1, round(len(frames) * dc.pretrained_val_fraction)), replace=False)
-            if len(frames) > 1
-            else frames[:0]
-        )
-        is_val = np.isin(tr.table["frame_id"], val_frames)
-        pool_idx = _cap(np.flatnonzero(~is_val & in_tr), dc.pool_max, rng)
-        val_idx = _cap(np.flatnonzero(is_val & in_tr), dc.val_max, rng)
-        test_idx = _cap(np.flatnonzero(in_te), dc.test_max, rng)
-        if pool_split is not None:  # every labelled train frame validates; the pool is unlabelled
-            un = open_store(unl)
-            pool_idx = _cap(np.flatnonzero(un.table["score"] >= dc.pretrained_min_score), dc.pool_max, rng)
-            val_idx = _cap(np.flatnonzero(in_tr), dc.val_max, rng)
-            _subset_store(un, pool_idx, paths["pool"], {"al_role": "pool"})
-        else:
-            _subset_store(tr, pool_idx, paths["pool"], {"al_role": "pool"})
-        _subset_store(tr, val_idx, paths["val"], {"al_role": "val"})
-        _subset_store(te, test_idx, paths["test"], {"al_role": "test"})
-    else:
-        raise ValueError(f"unknown setting {setting!r}; known: perfect, pretrained")
+    build = StoreBuild(
+        Path(data),
+        stores_dir,
+        cfg,
+        extract,
+        workers=workers,
+        progress=progress,
+        pool_split=pool_split,
+        keep_points=keep_points,
+    )
+    parts = chosen.parts(build, np.random.default_rng(cfg.data.split_seed))
+    for name in STORE_NAMES:
+        _subset_store(parts[name].source, parts[name].indices, paths[name], parts[name].meta)
     for p in paths.values():
         if len(open_store(p)) == 0:
             raise ValueError(f"{p}: the store is empty; the dataset is too small for this profile")

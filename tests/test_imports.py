@@ -145,3 +145,57 @@ def test_one_network_training_does_not_import_the_ensembles() -> None:
     # detector.ensemble builds on detector.train, never the other way round
     assert not [n for n in _imports_of("detector.train") if n.startswith("detector.ensemble")]
     assert "detector.train" in _imports_of("detector.ensemble")
+
+
+#: the grid and what runs its cells: the executors are its plug-ins, so none of them may import back into it
+GRID_MODULES = (
+    "active.grid",
+    "active.cells",
+    "active.executors",
+    "active.pool_executor",
+    "active.ray_executor",
+)
+
+
+def import_graph(prefix: str) -> dict[str, set[str]]:
+    """Every module under `prefix` -> the modules under `prefix` it imports (inside functions too)."""
+    found = [(m, p) for m, p in stage_modules() if m.startswith(prefix)]
+    mods = {m.removesuffix(".__init__") for m, _ in found}
+    graph: dict[str, set[str]] = {}
+    for module, path in found:
+        m = module.removesuffix(".__init__")
+        deps = set()
+        for _, name in imported_modules(path.read_text(), module):
+            parts = name.split(".")
+            known = [".".join(parts[:k]) for k in range(len(parts), 0, -1) if ".".join(parts[:k]) in mods]
+            if known:  # the module itself, not a name inside it
+                deps.add(known[0])
+        graph[m] = deps - {m}
+    return graph
+
+
+def circle_through(graph: dict[str, set[str]], start: str) -> list[str] | None:
+    """A path of imports from `start` back to `start`, or None."""
+    stack, seen = [(start, [start])], set()
+    while stack:
+        node, path = stack.pop()
+        for dep in sorted(graph.get(node, ())):
+            if dep == start:
+                return [*path, start]
+            if dep not in seen:
+                seen.add(dep)
+                stack.append((dep, [*path, dep]))
+    return None
+
+
+def test_a_circle_of_imports_is_found() -> None:
+    graph = {"a.grid": {"a.loop", "a.ray"}, "a.ray": {"a.cells"}, "a.cells": {"a.grid"}, "a.loop": set()}
+    assert circle_through(graph, "a.grid") == ["a.grid", "a.ray", "a.cells", "a.grid"]
+    assert circle_through(graph, "a.loop") is None
+
+
+def test_the_grid_and_its_executors_import_no_circle() -> None:
+    graph = import_graph("active.")
+    assert set(GRID_MODULES) <= set(graph)
+    circles = [" -> ".join(c) for m in GRID_MODULES if (c := circle_through(graph, m)) is not None]
+    assert not circles, "a circle of imports through the grid:\n" + "\n".join(circles)

@@ -50,7 +50,8 @@ def _has_browser() -> bool:
 
 
 def run_label(args: argparse.Namespace) -> int:
-    from active.grid import cell_lock, load_run
+    from active.cells import cell_lock
+    from active.grid import load_run
     from active.labelling.desk import LabelDesk
     from active.labelling.server import DeskWorker, serve
     from active.runs import ledger_strategy, open_run

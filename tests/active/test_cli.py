@@ -88,7 +88,7 @@ def test_a_run_without_the_reference_stays_without_it(tmp_path, tiny_stores):
 def test_threads_reach_the_workers(tmp_path, tiny_stores):
     import torch
 
-    from active.grid import worker_threads
+    from active.pool_executor import worker_threads
 
     assert worker_threads(2, cores=2) == 1 and worker_threads(1, cores=2) == 2
     assert worker_threads(3, cores=2) == 1
@@ -199,7 +199,7 @@ def test_dispatch_errors(tmp_path):
 
 
 def test_a_second_run_on_a_running_cell_is_refused(tmp_path, tiny_stores, capsys):
-    from active.grid import CellInUse, cell_lock
+    from active.cells import CellInUse, cell_lock
 
     run = tmp_path / "r"
     root = tiny_stores["pool"].parent

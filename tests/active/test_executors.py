@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from active.grid import CellInUse, RunInUse, cell_lock, cell_lock_path, parse_cells, run_lock
+from active.cells import CellInUse, cell_lock, cell_lock_path, parse_cells
+from active.grid import RunInUse, run_lock
 from active.locks import busy_holder, read_holder
 from frustal.cli import main
 
@@ -119,7 +120,7 @@ def test_cell_locks_name_the_cell_and_their_holder(tmp_path):
 def test_a_killed_holder_leaves_no_lock(tmp_path):
     run = tmp_path / "run"
     code = (
-        "import sys, time; from active.grid import cell_lock\n"
+        "import sys, time; from active.cells import cell_lock\n"
         f"with cell_lock({str(run)!r}, ('random', 0)):\n    print('HELD', flush=True); time.sleep(60)\n"
     )
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
@@ -262,3 +263,77 @@ def test_a_ray_worker_killed_mid_step_is_retried_to_the_uninterrupted_ledger(tmp
     ref = tmp_path / "ref"
     assert main(["active", str(ref), "--stores", stores, *KILL, "--workers", "1"]) == 0
     assert after == ledger_values(ref / "ledgers" / "ensemble-entropy__r0.sqlite")
+
+
+def test_make_executor_passes_each_executor_its_own_options():
+    from active.executors import EXECUTORS, make_executor
+    from active.pool_executor import PoolExecutor
+    from active.ray_executor import RayExecutor
+
+    options = {"workers": 3, "ray_address": "head:6379", "max_retries": 5}
+    assert make_executor("pool", **options) == PoolExecutor(workers=3)
+    assert make_executor("ray", **options) == RayExecutor(workers=3, ray_address="head:6379", max_retries=5)
+    assert {"pool", "ray"} <= set(EXECUTORS.names())
+    with pytest.raises(ValueError, match="unknown executor 'slurm'; known: .*pool.*ray"):
+        make_executor("slurm", **options)
+
+
+def test_the_executors_choose_their_threads_and_lock_wait():
+    from active.config import load_config
+    from active.pool_executor import PoolExecutor
+    from active.ray_executor import RayExecutor
+
+    cfg = load_config("smoke", ["num_cpus=3"])
+    assert PoolExecutor(workers=1).threads(4, cfg) == 4  # --threads wins
+    assert PoolExecutor(workers=10_000).threads(0, cfg) == 1  # cores // workers, at least one
+    assert RayExecutor().threads(0, cfg) == 3 and RayExecutor().threads(2, cfg) == 2  # num_cpus a cell
+    assert PoolExecutor().lock_wait == 0.0 and RayExecutor().lock_wait > 60
+
+
+class RecordingExecutor:
+    """A user's executor: takes the one option it declares, runs the cells in this process in the order it
+    was handed them, and records what it got."""
+
+    seen: list[dict[str, object]] = []
+
+    def __init__(self, max_retries: int = 0) -> None:
+        self.max_retries = max_retries
+
+    lock_wait = 0.0
+
+    def check(self) -> None:
+        self.seen.append({"checked": True})
+
+    def threads(self, requested: int, cfg) -> int:
+        return 1
+
+    def run(self, cells, job, poll):
+        self.seen.append({"max_retries": self.max_retries, "cells": list(cells), "threads": job.threads})
+        results = [job(c) for c in cells]
+        poll()
+        return results, []
+
+
+def test_a_users_executor_runs_the_grid(tmp_path, tiny_stores, capsys):
+    from active.executors import EXECUTORS
+
+    EXECUTORS.register("recording", RecordingExecutor)
+    RecordingExecutor.seen.clear()
+    try:
+        run = tmp_path / "run"
+        stores = str(tiny_stores["pool"].parent)
+        argv = ["active", str(run), "--stores", stores, "--setting", "perfect", "--profile", "smoke",
+                "--strategies", "random,ensemble-entropy", "--repeats", "1", "--quiet", "--no-full", *TINY,
+                "--set", "loop.steps=1", "--executor", "recording", "--max-retries", "7"]  # fmt: skip
+        assert main(argv) == 0, capsys.readouterr().err
+    finally:
+        EXECUTORS.unregister("recording")
+    checked, ran = RecordingExecutor.seen[0], RecordingExecutor.seen[-1]
+    assert checked == {"checked": True}
+    # its own option only; the grid hands it the ensemble first (the longest cell), with its threads
+    assert ran == {"max_retries": 7, "cells": [("ensemble-entropy", 0), ("random", 0)], "threads": 1}
+    for c in ("random__r0", "ensemble-entropy__r0"):
+        assert len(ledger_values(run / "ledgers" / f"{c}.sqlite")["steps"]) == 2
+        assert "1 torch threads" in (run / "logs" / f"{c}.log").read_text()
+    assert main(["active", str(tmp_path / "r2"), "--profile", "smoke", "--executor", "nope"]) == 1
+    assert "unknown executor 'nope'" in capsys.readouterr().err and not (tmp_path / "r2").exists()
