@@ -15,8 +15,8 @@ is moved there for the call and back, the results are numpy arrays on the CPU.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -24,8 +24,11 @@ import torch
 from detector.device import inference_batch, model_on, resolve_device, rng_devices
 from detector.model import FrustumNet, decode_heading
 
+if TYPE_CHECKING:
+    from frustum.maps import MapRows
 
-def _batches(maps: Any, batch_size: int):
+
+def _batches(maps: MapRows, batch_size: int) -> Iterator[torch.Tensor]:
     for i in range(0, len(maps), batch_size):
         x = maps[i : i + batch_size]
         if isinstance(x, torch.Tensor):
@@ -34,7 +37,7 @@ def _batches(maps: Any, batch_size: int):
             yield torch.from_numpy(np.ascontiguousarray(np.asarray(x, dtype=np.float32)))
 
 
-def _check(model: FrustumNet, maps: Any) -> None:
+def _check(model: FrustumNet, maps: MapRows) -> None:
     cfg = getattr(model, "cfg", None)
     if cfg is None:  # a FrustumNet-like model without a config: nothing to check against
         return
@@ -54,8 +57,8 @@ def mask_seed(seed: int, batch_index: int, t: int, t_total: int) -> int:
 
 @torch.inference_mode()
 def _passes(
-    model: Any,
-    maps: Any,
+    model: FrustumNet,
+    maps: MapRows,
     deterministic: bool,
     mc_samples: int,
     seed: int,
@@ -84,7 +87,8 @@ def _passes(
                     probs.append(torch.softmax(logits.float(), dim=1).cpu().numpy())
                     boxes.append(box.float().cpu().numpy())
                 if with_heading:
-                    alphas.append(decode_heading(model.heading(f).float(), cfg).cpu().numpy())
+                    # with_heading: the model has a config (getattr's None is for one without)
+                    alphas.append(decode_heading(model.heading(f).float(), cfg).cpu().numpy())  # type: ignore[arg-type]
                 if mc_samples > 0:
                     ps, bs = [], []
                     for t in range(mc_samples):
@@ -114,7 +118,7 @@ def _passes(
 
 def predict(
     model: FrustumNet,
-    maps: Any,
+    maps: MapRows,
     mc_samples: int = 0,
     seed: int = 0,
     batch_size: int | None = None,
@@ -133,7 +137,7 @@ def predict(
 
 
 def deterministic_pass(
-    model: Any, maps: Any, batch_size: int | None = None, device: str | torch.device | None = None
+    model: FrustumNet, maps: MapRows, batch_size: int | None = None, device: str | torch.device | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """One pass without dropout: (probs (N, C), boxes (N, 4) normalised t), float32."""
     out = _passes(model, maps, True, 0, 0, batch_size, True, device)
@@ -141,8 +145,8 @@ def deterministic_pass(
 
 
 def mc_dropout_probs(
-    model: Any,
-    maps: Any,
+    model: FrustumNet,
+    maps: MapRows,
     T: int,
     seed: int = 0,
     batch_size: int | None = None,
@@ -163,7 +167,7 @@ def mc_dropout_probs(
 
 def predict_probs(
     model: FrustumNet,
-    maps: Any,
+    maps: MapRows,
     mc_samples: int = 0,
     seed: int = 0,
     batch_size: int | None = None,
@@ -176,7 +180,7 @@ def predict_probs(
 
 
 def predict_boxes(
-    model: FrustumNet, maps: Any, batch_size: int | None = None, device: str | torch.device | None = None
+    model: FrustumNet, maps: MapRows, batch_size: int | None = None, device: str | torch.device | None = None
 ) -> np.ndarray:
     """(N, 4) normalised t of the deterministic pass (dropout off)."""
     return deterministic_pass(model, maps, batch_size=batch_size, device=device)[1]
@@ -184,7 +188,7 @@ def predict_boxes(
 
 def predict_members(
     models: Sequence[FrustumNet],
-    maps: Any,
+    maps: MapRows,
     mc_samples: int = 0,
     seed: int = 0,
     device: str | torch.device | None = None,
