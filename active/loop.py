@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -44,6 +44,10 @@ from active.config import ActiveConfig, to_dict
 from active.estimators import Estimator, Prediction, build_estimator
 from active.ledger import Ledger
 from active.queries import Strategy, parse_strategy, score, select_batch
+
+if TYPE_CHECKING:
+    from detector.train import NetTrainConfig
+    from frustum.store import SampleStore
 
 
 def ledger_path(run_dir: str | Path, strategy: str, repeat: int) -> Path:
@@ -79,7 +83,7 @@ class SampleSet:
 class IndexedMaps:
     """A lazy row selection of a (memory-mapped) maps array: slicing reads only the rows asked for."""
 
-    def __init__(self, maps: Any, index: np.ndarray) -> None:
+    def __init__(self, maps: np.ndarray, index: np.ndarray) -> None:
         self.maps = maps
         self.index = np.asarray(index, dtype=np.int64)
         self.shape = (len(self.index), *maps.shape[1:])
@@ -144,9 +148,9 @@ class ActiveRun:
         strategy: str,
         repeat: int,
         cfg: ActiveConfig,
-        pool: Any,
-        val: Any,
-        test: Any,
+        pool: SampleStore,
+        val: SampleStore | None,
+        test: SampleStore,
         annotator: Annotator | str = "simulated",
         log: Callable[[str], None] | None = None,
     ) -> None:
@@ -225,7 +229,7 @@ class ActiveRun:
         maps = np.asarray(self.pool.maps[samples]) if len(samples) else np.asarray(self.pool.maps[:0])
         return SampleSet(maps, labels.astype(np.int64), targets, self.background)
 
-    def train_config_for(self, n: int) -> Any:
+    def train_config_for(self, n: int) -> NetTrainConfig:
         """The training config for ``n`` labelled samples: epochs raised to reach ``loop.min_updates``."""
         tc, lc = self.cfg.train, self.cfg.loop
         if lc.min_updates <= 0 or n == 0:
@@ -369,7 +373,12 @@ class ActiveRun:
         }
         if pred.extra_probs is not None:
             e = evaluate(
-                pred.extra_probs, pred.extra_boxes, labels, targets, self.background, self.class_names
+                pred.extra_probs,
+                pred.extra_boxes,  # type: ignore[arg-type]  # set with extra_probs (an ensemble's)
+                labels,
+                targets,
+                self.background,
+                self.class_names,
             )
             row["ensemble_accuracy"], row["ensemble_mse"] = e["accuracy"], e["mse"]
         elif (
@@ -382,7 +391,7 @@ class ActiveRun:
         if folder.exists():  # left by a run killed before its commit: redo
             shutil.rmtree(folder)
         row["checkpoint_sha"] = est.save(folder, self._checkpoint_meta())
-        arrays = {
+        arrays: dict[str, np.ndarray] = {
             "test_probs": pred.fair_probs.astype(np.float32),
             "test_probs_unc": pred.mean_probs.astype(np.float32),
             "test_probs_samples": pred.samples.astype(np.float16),
@@ -465,7 +474,7 @@ class ActiveRun:
             return True
         target = self.cfg.loop.target_accuracy
         if target > 0:
-            acc = self.ledger.step_row(last)["accuracy"]
+            acc = self.ledger.step_row(last)["accuracy"]  # type: ignore[index]  # `last` is a committed step
             if acc is not None and acc >= target:
                 return True
         return len(self.ledger.unlabelled()) == 0
