@@ -77,7 +77,7 @@ def default_checkpoint(proposals: str) -> tuple[Path, ...]:
     return DEFAULT_ENSEMBLE if kind == "gt" else (DEFAULT_PRETRAINED_CHECKPOINT,)
 
 
-def load_members(paths: Sequence[Path]) -> tuple[list[Any], dict[str, Any]]:
+def load_members(paths: Sequence[Path]) -> tuple[list[FrustumNet], dict[str, Any]]:
     """Load one checkpoint or the members of an ensemble -> (models, the first one's meta).
 
     Members must agree on the classes, the Background index, the box normalisers, the frustum
@@ -138,7 +138,7 @@ def rotation_from_alpha(alpha: np.ndarray, location: np.ndarray) -> np.ndarray:
     return np.remainder(ry + np.pi, 2 * np.pi) - np.pi
 
 
-def gt_distance(labels: Any, calib: Any) -> np.ndarray:
+def gt_distance(labels: Labels, calib: Calibration) -> np.ndarray:
     """(N,) metres from the velodyne origin to each labelled box centroid."""
     if len(labels) == 0:
         return np.zeros(0)
@@ -206,7 +206,7 @@ class FrameDetections:
     """
 
     frame_id: str
-    proposals: Any
+    proposals: Boxes2D
     box: np.ndarray
     probs: np.ndarray
     label: np.ndarray
@@ -245,10 +245,10 @@ class Detector:
     network (`suppress_duplicates`; 0 off).
     """
 
-    models: list[Any]
+    models: list[FrustumNet]
     meta: dict[str, Any]
-    frustum: Any
-    source: Any = None
+    frustum: FrustumConfig
+    source: ProposalSource | None = None
     keep_empty: bool = False
     mc_samples: int = 0
     nms_iou: float = NMS_IOU
@@ -259,7 +259,7 @@ class Detector:
     def from_checkpoints(
         cls,
         paths: Sequence[str | Path],
-        source: Any = None,
+        source: ProposalSource | None = None,
         keep_empty: bool = False,
         mc_samples: int = 0,
         nms_iou: float = NMS_IOU,
@@ -312,12 +312,12 @@ class Detector:
         nz = self.meta["normalisers"]
         return np.array([nz["w_max"], nz["l_max"], nz["h_max"], nz["d_max"]], dtype=np.float64)
 
-    def detect(self, frame: Any, proposals: Any = None) -> FrameDetections:
+    def detect(self, frame: Frame, proposals: Boxes2D | None = None) -> FrameDetections:
         """One frame (a `kitti.Frame`) -> its `FrameDetections`. proposals: `Boxes2D` (None: the source's)."""
         from detector.infer import predict_members
         from frustum.extract import extract_frame
 
-        boxes = self.source.propose(frame) if proposals is None else proposals
+        boxes = self.source.propose(frame) if proposals is None else proposals  # type: ignore[union-attr]
         maps, info = extract_frame(frame, boxes, self.frustum)
         k = len(boxes)
         written = ~np.asarray(info["zero_size"], dtype=bool) if k else np.zeros(0, bool)
@@ -367,7 +367,12 @@ class Detector:
 
 
 def _no_detections(
-    frame_id: str, boxes: Any, written: np.ndarray, names: tuple[str, ...], bg: int | None, scale: np.ndarray
+    frame_id: str,
+    boxes: Boxes2D,
+    written: np.ndarray,
+    names: tuple[str, ...],
+    bg: int | None,
+    scale: np.ndarray,
 ) -> FrameDetections:
     """The `FrameDetections` of a frame without proposals (zero rows)."""
     z4, c = np.zeros((0, 4)), len(names)
@@ -380,7 +385,7 @@ def _no_detections(
 # ---------------------------------------------------------------------------------------------- writers
 
 
-def to_result_labels(dets: FrameDetections) -> Any:
+def to_result_labels(dets: FrameDetections) -> Labels:
     """The written rows as `kitti.Labels` of a KITTI result file (16 fields, see `detector.cli`):
     truncation/occlusion -1, alpha and rotation_y from the heading (-10 without one), hwl and the
     bottom-centre location in the rectified camera frame (metres), score = class probability x proposal
@@ -413,7 +418,7 @@ def mc_records(dets: FrameDetections) -> list[dict[str, Any]]:
         return []
     ent = entropy(dets.mc_probs.mean(axis=2), axis=1)  # of the mean prediction
     mi = mutual_information(dets.mc_probs)
-    d_std = dets.mc_boxes[:, 3, :].std(axis=1) * dets.scale[3]
+    d_std = dets.mc_boxes[:, 3, :].std(axis=1) * dets.scale[3]  # type: ignore[index]  # set with mc_probs
     rows = []
     for line, k in enumerate(dets.written_index):
         rows.append(
@@ -432,7 +437,7 @@ def mc_records(dets: FrameDetections) -> list[dict[str, Any]]:
     return rows
 
 
-def match_objects(dets: FrameDetections, labels: Any, calib: Any) -> list[dict[str, Any]]:
+def match_objects(dets: FrameDetections, labels: Labels, calib: Calibration) -> list[dict[str, Any]]:
     """Every proposal (written or not) matched to the labelled box it overlaps most (2D IoU >=
     `MATCH_IOU`): its classes and distance error, one dict per match. [] without labels."""
     from kitti.classes import KITTI_TYPES, PAPER_CLASSES
@@ -502,7 +507,7 @@ class SplitResult:
 
 
 def detect_split(
-    detector: Detector, dataset: Any, ids: Sequence[str], out_dir: str | Path, progress: bool = True
+    detector: Detector, dataset: KittiDataset, ids: Sequence[str], out_dir: str | Path, progress: bool = True
 ) -> SplitResult:
     """Run `detector` on the frames `ids` of `dataset` (a `kitti.KittiDataset`), writing one result file
     per frame (`write_frame`) into `out_dir`."""
