@@ -19,11 +19,17 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from core.resources import package_file
+
+if TYPE_CHECKING:
+    from detector.model import FrustumNet
+    from frustum.config import FrustumConfig
+    from kitti import Boxes2D, Calibration, Frame, KittiDataset, Labels
+    from proposals.base import ProposalSource
 
 # the shipped networks are package data of `detector` (detector/models/, beside their README)
 _MODELS = package_file("detector", "models")
