@@ -14,11 +14,18 @@ import sys
 import time
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from frustum.config import ExtractConfig, resolve_role
+
+if TYPE_CHECKING:
+    from collections.abc import Iterator
+
+    from frustum.build import FrameSamples
+    from kitti import Frame, KittiDataset
+    from proposals.base import ProposalSource
 
 # per-process state of the extraction workers (set by _init_worker)
 _WORKER: dict[str, Any] = {}
@@ -37,7 +44,7 @@ def _init_worker(data: str, spec: str, cfg: ExtractConfig, role: str, keep_point
     _WORKER["needs_image"] = _needs_image(source)
 
 
-def _needs_image(source: Any) -> bool:
+def _needs_image(source: ProposalSource) -> bool:
     # Decoding a PNG costs more than projecting the cloud: skip it for sources that only read labels.
     explicit = getattr(source, "needs_image", None)
     if explicit is not None:
@@ -47,7 +54,7 @@ def _needs_image(source: Any) -> bool:
     return not isinstance(source, GroundTruthSource)
 
 
-def load_frame(ds: Any, frame_id: str, needs_image: bool):
+def load_frame(ds: KittiDataset, frame_id: str, needs_image: bool) -> Frame:
     """A Frame; without `needs_image` its image is a zero-stride array of the right (H,W,3) shape."""
     from kitti import Frame
 
@@ -58,7 +65,7 @@ def load_frame(ds: Any, frame_id: str, needs_image: bool):
     return Frame(frame_id, image, ds.points(frame_id), ds.calib(frame_id), ds.labels(frame_id))
 
 
-def _work(frame_id: str):
+def _work(frame_id: str) -> FrameSamples:
     from frustum.build import frame_samples
 
     frame = load_frame(_WORKER["ds"], frame_id, _WORKER["needs_image"])
@@ -117,7 +124,7 @@ def extract_store(
         bar = tqdm(total=len(ids), desc="extract", unit="frame", disable=not progress, file=sys.stderr)
         if workers <= 1:
             _init_worker(*args)
-            results = map(_work, ids)
+            results: Iterator[FrameSamples] = map(_work, ids)
             pool = None
         else:
             pool = mp.get_context("fork" if sys.platform == "linux" else "spawn").Pool(
@@ -144,7 +151,7 @@ def extract_store(
         raw = np.concatenate(raws) if raws else np.zeros((0, 4))
         if ref is not None:
             norm = {k: float(ref.normalisers[k]) for k in ("w_max", "l_max", "h_max", "d_max")}
-            rule = f"from {Path(normalisers_from).resolve()}"
+            rule = f"from {Path(normalisers_from).resolve()}"  # type: ignore[arg-type]  # ref is its store
         elif cfg.normalisers == "max":
             norm = max_normalisers(np.concatenate(dims))
             rule = "max"
