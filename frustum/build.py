@@ -30,7 +30,7 @@ import numpy as np
 from frustum.config import ExtractConfig
 from frustum.extract import extract_frame
 from frustum.store import TABLE_DTYPE, UNKNOWN_LABEL, empty_geometry, empty_table, gather_points
-from kitti import BACKGROUND, KITTI_TYPES, PAPER_CLASSES, Boxes2D, Frame
+from kitti import BACKGROUND, KITTI_TYPES, PAPER_CLASSES, Boxes2D, Frame, Labels
 from kitti.boxes3d import box_centres_uv, frustum_angle
 from proposals.matching import KIND_NAMES, assign_labels
 
@@ -126,7 +126,7 @@ def frame_samples(
     counts["zero_size"] += int(zero.sum())
     if role == "unlabelled":
         return _unlabelled_samples(frame, boxes, source_name, cfg, maps, info, clipped, counts)
-    labels = frame.labels
+    labels: Labels = frame.labels  # type: ignore[assignment]  # a labelled role has labels (checked above)
     class_names, background = class_setup(cfg.setting, cfg.taxonomy)
     dims, z_front = object_dims(frame)
     front = np.flatnonzero(z_front > cfg.frustum.min_depth)

@@ -35,7 +35,7 @@ import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -142,8 +142,8 @@ class SampleStore:
         if not -n <= int(i) < n:
             raise IndexError(f"store {self.path or '(in memory)'}: sample {i} outside 0..{n - 1}")
         i = int(i) % n
-        a, b = int(self.point_offsets[i]), int(self.point_offsets[i + 1])
-        return np.asarray(self.points[a:b], dtype=np.float32)
+        a, b = int(self.point_offsets[i]), int(self.point_offsets[i + 1])  # type: ignore[index]  # has_points
+        return np.asarray(self.points[a:b], dtype=np.float32)  # type: ignore[index]
 
     def subset(self, indices: np.ndarray | Sequence[int]) -> SampleStore:
         """The samples at `indices` (ints or a boolean mask), loaded into memory (points too)."""
@@ -153,7 +153,7 @@ class SampleStore:
         idx = idx.astype(np.int64).reshape(-1)
         points = offsets = None
         if self.has_points:
-            points, offsets = gather_points(self.points, self.point_offsets, idx)
+            points, offsets = gather_points(self.points, self.point_offsets, idx)  # type: ignore[arg-type]
         return SampleStore(
             maps=np.asarray(self.maps[idx]),
             targets=self.targets[idx],
@@ -206,7 +206,7 @@ def concat_stores(stores: Sequence[SampleStore]) -> SampleStore:
     points = offsets = None
     if all(st.has_points for st in stores):  # points are kept only where every store has them
         points = np.concatenate([np.asarray(st.points) for st in stores])
-        offsets = offsets_from_counts(np.concatenate([np.diff(st.point_offsets) for st in stores]))
+        offsets = offsets_from_counts(np.concatenate([np.diff(st.point_offsets) for st in stores]))  # type: ignore[type-var]
     return SampleStore(
         maps=np.concatenate([np.asarray(st.maps) for st in stores]),
         targets=np.concatenate([st.targets for st in stores]),
@@ -345,7 +345,7 @@ def _npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
     return b"\x93NUMPY\x01\x00" + body_len.to_bytes(2, "little") + body.encode("latin1")
 
 
-def _finish_npy(f: Any, dtype: np.dtype, shape: tuple[int, ...]) -> None:
+def _finish_npy(f: BinaryIO, dtype: np.dtype, shape: tuple[int, ...]) -> None:
     """Rewrite a streamed .npy file's header with its final shape, fsync and close it."""
     f.seek(0)
     f.write(_npy_header(dtype, shape))
@@ -390,7 +390,7 @@ class StoreWriter:
         self.n = 0
         self._maps = open(self.tmp / "maps.npy", "wb")
         self._maps.write(_npy_header(np.dtype("<f2"), (0, 2, self.size, self.size)))
-        self._points: Any = None  # opened by the first append_points
+        self._points: BinaryIO | None = None  # opened by the first append_points
         self._point_counts: list[np.ndarray] = []
         self._closed = False
 
@@ -458,7 +458,11 @@ class StoreWriter:
             _finish_npy(self._points, np.dtype("<f4"), (int(offsets[-1]), 4))
             np.save(self.tmp / "point_offsets.npy", offsets, allow_pickle=False)
             _fsync(self.tmp / "point_offsets.npy")
-        arrays = [("targets.npy", targets), ("labels.npy", labels), ("table.npy", table)]
+        arrays: list[tuple[str, np.ndarray]] = [
+            ("targets.npy", targets),
+            ("labels.npy", labels),
+            ("table.npy", table),
+        ]
         if geometry is not None:
             geometry = np.asarray(geometry)
             if geometry.dtype != GEOMETRY_DTYPE or geometry.shape != (self.n,):
@@ -523,7 +527,7 @@ def write_store(
         for start in range(0, len(maps), 4096):
             w.append_maps(maps[start : start + 4096])
         if points is not None:
-            w.append_points(points, point_offsets)
+            w.append_points(points, point_offsets)  # type: ignore[arg-type]  # given together (checked above)
         return w.close(targets, labels, table, meta, geometry=geometry)
 
 
