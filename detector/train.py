@@ -266,7 +266,7 @@ class Trainer:
                     model.box_out.bias.copy_(tr.targets[obj].mean(0))
         model.to(self.dev)
         if cfg.channels_last:
-            model = model.to(memory_format=torch.channels_last)
+            model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # not in torch's stubs
         opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
         opt = opt_cls(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.class_weight = class_weights(tr.labels, self.net_cfg.num_classes, cfg.class_weighting)
@@ -324,7 +324,7 @@ class Trainer:
     def _result(self, state: TrainState, resumed_from: int) -> tuple[FrustumNet, dict[str, Any]]:
         # `KeepBestEpoch` has loaded the best epoch's weights; without validation they are the last epoch's
         best_epoch = state.best_epoch if state.best_state is not None else state.epoch
-        model = cast(FrustumNet, state.model).to(memory_format=torch.contiguous_format)
+        model = cast(FrustumNet, state.model).to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
         model.to("cpu")
         model.eval()
         hist = state.hist
