@@ -35,7 +35,9 @@ from core.io import refuse_links_below, remove_stale_temporaries, write_atomic, 
 from core.registry import Registry
 
 if TYPE_CHECKING:
+    from active.ledger import Ledger
     from frustum.store import SampleStore
+    from kitti import Calibration, KittiDataset
 
 ANSWER_COLUMNS = ("sample", "class", "w", "l", "h", "d", "kitti_label")
 
@@ -53,7 +55,7 @@ class Answers:
     targets: np.ndarray
     sizes_m: np.ndarray
 
-    def as_rows(self) -> dict[int, tuple[int, float, float, float, float]]:
+    def as_rows(self) -> dict[int, tuple[float, ...]]:  # (class id, w, l, h, d)
         return {
             int(s): (int(lab), *map(float, sz)) for s, lab, sz in zip(self.samples, self.labels, self.sizes_m)
         }
@@ -82,7 +84,7 @@ class SimulatedAnnotator:
 
     name = "simulated"
 
-    def __init__(self, pool: Any) -> None:
+    def __init__(self, pool: SampleStore) -> None:
         self.pool = pool
 
     @property
@@ -159,7 +161,7 @@ def _map_png(m: np.ndarray, path: Path, scale: int, within: Path) -> None:
     import cv2
 
     img = np.clip(np.asarray(m, dtype=np.float32), 0.0, 1.0)
-    img8 = (img * 255).astype(np.uint8)
+    img8: np.ndarray = (img * 255).astype(np.uint8)
     if scale > 1:
         img8 = cv2.resize(img8, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     colour = cv2.applyColorMap(img8, cv2.COLORMAP_JET)
@@ -193,7 +195,7 @@ def _crop_png(image_rgb: np.ndarray, box: Sequence[float], path: Path, within: P
     _write_png(path, crop_with_box(image_rgb, box)[0], within)
 
 
-def location_on_ray(calib: Any, u: float, v: float, d: float, h: float) -> np.ndarray:
+def location_on_ray(calib: Calibration, u: float, v: float, d: float, h: float) -> np.ndarray:
     """(3,) KITTI location (the box's bottom centre, rectified camera frame, metres) of a box of height
     `h` whose centre lies on the camera ray through pixel (u, v) at distance `d` metres from the
     velodyne origin (the store's d; `detector.pipeline.ray_points_velo`)."""
@@ -203,7 +205,7 @@ def location_on_ray(calib: Any, u: float, v: float, d: float, h: float) -> np.nd
     return centre + np.array([0.0, h / 2.0, 0.0])  # y points down: the bottom is h/2 below the centre
 
 
-def label_template(pool: Any, sample: int, calib: Any, kitti_type: str = "Car") -> str:
+def label_template(pool: SampleStore, sample: int, calib: Calibration, kitti_type: str = "Car") -> str:
     """A KITTI label line to start from for pool sample `sample`: `kitti_type` at its mean size
     (`kitti.classes.MEAN_LWH`), the proposal's 2D box, rotation_y 0, its centre on the ray through the
     box centre at the median distance of the frustum's points in the unpadded box (20 m without
@@ -229,7 +231,9 @@ def label_template(pool: Any, sample: int, calib: Any, kitti_type: str = "Car") 
     )
 
 
-def _kitti_sample_files(out: Path, s: int, fid: str, pool: Any, ds: Any, has_points: bool) -> dict[str, str]:
+def _kitti_sample_files(
+    out: Path, s: int, fid: str, pool: SampleStore, ds: KittiDataset | None, has_points: bool
+) -> dict[str, str]:
     """Sample s as a KITTI frame of the export (`export_batch`): its files, relative to `out`. A frame
     without its calibration or image is exported without them; a damaged one is an error naming it."""
     import shutil
@@ -262,7 +266,7 @@ def export_batch(
     step: int,
     samples: np.ndarray,
     scores: np.ndarray | None,
-    pool: Any,
+    pool: SampleStore,
     data_root: str | Path | None,
     class_names: Sequence[str],
 ) -> Path:
@@ -368,10 +372,10 @@ BACKGROUND_TYPES: tuple[str, ...] = (BACKGROUND_ANSWER, "DontCare")
 def answer_from_kitti(
     line: str,
     sample: int,
-    pool: Any,
+    pool: SampleStore,
     class_names: Sequence[str],
     background: str | int | None,
-    calib: Any,
+    calib: Calibration,
 ) -> Answers:
     """One person's answer for pool sample `sample`: a KITTI label line -> `Answers` of one row.
 
@@ -436,11 +440,11 @@ def object_answer(
     what: str,
     cls: str,
     sizes: Sequence[float | None],
-    pool: Any,
+    pool: SampleStore,
     class_names: Sequence[str],
     background: int | None,
     centre_velo: np.ndarray | None = None,
-    calib: Any = None,
+    calib: Calibration | None = None,
 ) -> Answers:
     """The checks of an object answer (`answer_from_kitti`): `what` (a KITTI type or paper class) sets
     the plausible size range, `cls` is the paper class, sizes w, l, h, d metres (d None: unknown);
@@ -484,7 +488,7 @@ def concat_answers(parts: Sequence[Answers]) -> Answers:
 def read_answers(
     path: str | Path,
     expected: np.ndarray,
-    pool: Any,
+    pool: SampleStore,
     class_names: Sequence[str],
     background: int | None,
     data_root: str | Path | None = None,
@@ -507,9 +511,9 @@ def read_answers(
     names = list(class_names)
     expected = np.asarray(expected, dtype=np.int64)
     want = set(expected.tolist())
-    calibs: dict[str, Any] = {}
+    calibs: dict[str, Calibration] = {}
 
-    def calib_of(s: int) -> Any:
+    def calib_of(s: int) -> Calibration:
         if data_root is None or not Path(data_root).is_dir():
             raise ValueError("a KITTI label line needs the run's data folder (calibration) to give d")
         from kitti import KittiDataset
@@ -555,9 +559,9 @@ def read_answers(
 
 
 def committed_answers(
-    ledger: Any,
+    ledger: Ledger,
     path: str | Path,
-    pool: Any,
+    pool: SampleStore,
     class_names: Sequence[str],
     background: int | None,
     data_root: str | Path | None = None,
@@ -675,7 +679,7 @@ def _text(path: Path) -> str:
 
 
 def _csv_answer(
-    row: dict[str, Any], s: int, pool: Any, names: list[str], background: int | None, paper_class: Any
+    row: dict[str, Any], s: int, pool: SampleStore, names: list[str], background: int | None, paper_class: Any
 ) -> Answers:
     """A ``class,w,l,h,d`` row (paper class or KITTI type; metres) -> one answer."""
     cls = str(row.get("class") or "").strip()
