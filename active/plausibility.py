@@ -26,9 +26,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from frustum.store import SampleStore
+    from kitti import Calibration
 
 
 @dataclass(frozen=True)
@@ -74,7 +78,7 @@ def check_sizes(what: str, w: float, l: float, h: float) -> None:  # noqa: E741 
         raise Implausible(f"{what} box w l h = {w:g} {l:g} {h:g}: {why}", "size", by)
 
 
-def sample_box(pool: Any, sample: int) -> np.ndarray | None:
+def sample_box(pool: SampleStore, sample: int) -> np.ndarray | None:
     """(4,) x1 y1 x2 y2 pixels of the sample's proposal, or None where the pool has no table or the
     box no area."""
     table = getattr(pool, "table", None)
@@ -85,7 +89,7 @@ def sample_box(pool: Any, sample: int) -> np.ndarray | None:
     return b if np.all(np.isfinite(b)) and b[2] > b[0] and b[3] > b[1] else None
 
 
-def sample_points(pool: Any, sample: int) -> np.ndarray | None:
+def sample_points(pool: SampleStore, sample: int) -> np.ndarray | None:
     """(N, 3) float64 velodyne points of the sample's frustum, or None where the pool keeps none."""
     if not getattr(pool, "has_points", False):
         return None
@@ -96,10 +100,10 @@ def sample_points(pool: Any, sample: int) -> np.ndarray | None:
 def check_answer(
     what: str,
     sizes: Sequence[float | None],
-    pool: Any,
+    pool: SampleStore,
     sample: int,
     centre_velo: np.ndarray | None = None,
-    calib: Any = None,
+    calib: Calibration | None = None,
     rules: Rules = DEFAULT_RULES,
 ) -> None:
     """Check one object answer against its sample; `Implausible` (a ValueError) names the first rule
