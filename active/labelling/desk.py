@@ -1,6 +1,7 @@
 """The labelling desk of one ledger: what the page shows and what it writes (no web here).
 
-A person answers the pending batch of a run (`ActiveRun`, ``annotator`` a person) one sample at a time.
+A person answers the pending batch of a run (`ActiveRun.pending_batch`, a run whose annotator is a
+`PersonAnnotator`) one sample at a time.
 Each answer is a 3D box in the **velodyne frame** (centre x y z = the box's 3D centroid in metres, w l h
 metres, yaw radians about z, 0 = along +x) and a KITTI type; the desk turns it into a KITTI label line
 (rectified camera frame, with the frame's calibration) and checks it with `answer_from_kitti`, the check
@@ -10,8 +11,8 @@ the velodyne origin to the 3D centroid).
 Every answer is written atomically on submit to ``RUN/labelling/<strategy>__r<r>/step_NNN/<sample>.json``
 (with the times it was shown and submitted), so a killed server or a closed page loses at most the
 sample on screen. When every sample of the batch is answered, `LabelDesk.complete` commits the batch in
-one ledger transaction (`ActiveRun.complete`, with the seconds per sample), which trains the step, and
-sets the next step's pending batch (unless the run has all its steps).
+one ledger transaction (`ActiveRun.answer_batch`, with the seconds per sample), which trains the step, and
+takes the next step's pending batch (unless the run has all its steps).
 
 "Skip" is an answer too: the sample is left out of the step and stays unlabelled in the pool (a later
 query may draw it again). Background answers enter the ledger as the run's Background class.
@@ -19,20 +20,22 @@ query may draw it again). Background answers enter the ledger as the run's Backg
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from active.annotators import Answers, answer_from_kitti, crop_with_box
+from active.annotators import answer_from_kitti, concat_answers, crop_with_box
 from core.io import write_json
 from kitti import BACKGROUND, KITTI_TYPES, paper_class
 from kitti.classes import MEAN_LWH, RESULT_TYPE_OF
+
+if TYPE_CHECKING:
+    from active.loop import ActiveRun, PendingBatch
 
 SKIP = "Skip"
 
@@ -45,12 +48,12 @@ def mean_wlh(paper_class_name: str) -> tuple[float, float, float]:
 
 
 BOX_KEYS = ("x", "y", "z", "w", "l", "h", "yaw")
-
-
-@dataclass(frozen=True)
 BOX_LIMITS = {"x": 1000.0, "y": 1000.0, "z": 1000.0, "w": 100.0, "l": 100.0, "h": 100.0, "yaw": 1000.0}
 """The largest magnitude of each box value the page may send (metres, radians): physical bounds far
 beyond any object, before the plausibility checks against the sample (`active.plausibility`)."""
+
+
+@dataclass(frozen=True)
 class VeloBox:
     """A 3D box in the velodyne frame: centroid x y z (m), sizes w l h (m), yaw (rad about z, 0 = +x;
     l lies along the heading)."""
@@ -119,17 +122,14 @@ def _now() -> str:
 
 
 class LabelDesk:
-    """The pending batch of ``run`` (an `ActiveRun` of a person) and its answers.
+    """The pending batch of ``run`` (an `ActiveRun` a person labels: `ActiveRun.pending_batch`, which
+    refuses any other) and its answers.
 
     data_root: the KITTI-layout folder of the run's frames (calibration and images). Not thread-safe:
     one thread calls it (the server keeps one worker thread for it).
     """
 
-    def __init__(self, run: Any, data_root: str | Path | None) -> None:
-        if run.annotator_kind == "simulated":
-            raise ValueError(
-                f"{run.name}: a simulated run needs no labelling (its annotator is the ground truth)"
-            )
+    def __init__(self, run: ActiveRun, data_root: str | Path | None) -> None:
         if data_root is None or not Path(data_root).is_dir():
             raise ValueError(
                 f"{run.run_dir}: the labelling page needs the run's data folder (calibration, images); "
@@ -151,7 +151,7 @@ class LabelDesk:
         self._shown: dict[int, float] = {}
         self._undone: dict[int, dict[str, Any]] = {}
         self._prefill: dict[int, dict[str, Any]] = {}
-        self._score_seconds = 0.0
+        self._pending: PendingBatch | None = None
         self.step: int | None = None
         self.batch = np.zeros(0, np.int64)
         self.scores: np.ndarray | None = None
@@ -178,23 +178,13 @@ class LabelDesk:
         return self.step is None
 
     def refresh(self) -> None:
-        """Take the ledger's pending batch, or draw the next step's (`ActiveRun.select`) if none waits."""
-        run = self.run
-        pend = run.ledger.pending()
-        step = run.next_step()
-        if pend is None or pend[0] != step:
-            if run.ledger.last_step() is not None and run.done():
-                self.step, self.batch, self.scores = None, np.zeros(0, np.int64), None
-                return
-            batch, scores, secs = run.select(step)
-            if len(batch) == 0:
-                self.step, self.batch, self.scores = None, np.zeros(0, np.int64), None
-                return
-            run.ledger.set_pending(step, batch, scores)
-            self._score_seconds = secs
-            pend = run.ledger.pending()
-        assert pend is not None
-        self.step, self.batch, self.scores = pend
+        """Take the run's pending batch (`ActiveRun.pending_batch`: the ledger's, or the next step's drawn
+        now); none when the run is finished."""
+        self._pending = pend = self.run.pending_batch()
+        if pend is None:
+            self.step, self.batch, self.scores = None, np.zeros(0, np.int64), None
+            return
+        self.step, self.batch, self.scores = pend.step, pend.samples, pend.pool_scores
         self._prefill = {}
         self._shown = {}
         self._undone = {}
@@ -479,8 +469,7 @@ class LabelDesk:
         batch. Returns the step's row. The answers are checked again (a file edited by hand)."""
         if not self.complete_ready():
             raise ValueError("the batch is not fully answered")
-        step = self.step
-        assert step is not None
+        assert self._pending is not None
         recs = [r for r in self.answers().values() if r["type"] != SKIP]
         if not recs:
             raise ValueError("every sample of the batch was skipped: answer at least one")
@@ -495,13 +484,8 @@ class LabelDesk:
             )
             for r in recs
         ]
-        answers = Answers(
-            *(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Answers))
-        )
-        scores = self.scores if self.scores is not None else np.full(len(self.pool), np.nan, np.float32)
+        answers = concat_answers(parts)
         seconds = np.array([float(r.get("seconds", 0.0)) for r in recs])
-        row = self.run.complete(
-            step, answers, scores, self._score_seconds, person=True, label_seconds=seconds
-        )
+        row = self.run.answer_batch(self._pending, answers, label_seconds=seconds)
         self.refresh()
         return row
