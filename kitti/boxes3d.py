@@ -30,7 +30,7 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
     return np.remainder(np.asarray(a, dtype=np.float64) + np.pi, 2 * np.pi) - np.pi
 
 
-def rotate_y(points: np.ndarray, angle: np.ndarray) -> np.ndarray:
+def rotate_y(points: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
     """(..., 3) points rotated by R_y(angle) (the rectified frame's yaw rotation), angle radians broadcast
     against points[..., 0] (one angle per point, per row or overall): x' = c x + s z, z' = -s x + c z, y
     unchanged."""
