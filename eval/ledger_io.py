@@ -5,6 +5,11 @@ ledger is opened read-only, so ``frustal report`` can run beside a loop that is 
 *finished* steps are seen (a step is finished iff its ``steps`` row exists; its arrays are written in the
 same transaction). eval/ never imports ``active``: the schema comes from `core.ledger_schema`.
 
+A grid in progress has repeats that have not finished (`ledger_finished`): `load_run` sets them aside
+(`Run.in_progress`, with a note each) whenever the strategy has finished repeats, so that every curve and
+table is over the finished repeats only; a strategy none of whose repeats has finished keeps the started
+ones. A ledger without a finished step is always set aside (it has nothing to show).
+
 Units: accuracies are fractions in [0, 1]; MSEs are of the normalised box encoding
 t = (w/w_max, l/l_max, h/h_max, d/d_max) (dimensionless).
 """
@@ -183,6 +188,21 @@ class Ledger:
     def finished_steps(self) -> list[int]:
         return [int(s) for s in self.steps().step]
 
+    @property
+    def planned_steps(self) -> int | None:
+        """``loop.steps`` of the ledger's config (the last step the loop runs to), or None if unrecorded."""
+        loop = self.config.get("loop")
+        try:
+            return int(loop["steps"]) if isinstance(loop, dict) and "steps" in loop else None
+        except (TypeError, ValueError):
+            return None
+
+    def unlabelled_count(self) -> int | None:
+        """Pool samples not yet labelled, or None where the ledger has no pool table."""
+        if "pool" not in self._tables():
+            return None
+        return int(self._query("SELECT count(*) FROM pool WHERE labelled_step IS NULL")[0][0])
+
     def array(self, step: int, name: str) -> np.ndarray | None:
         """The array ``name`` stored at ``step`` (``test_labels`` lives at step -1), or None if absent.
 
@@ -223,9 +243,84 @@ class Ledger:
         return sample, label, lstep
 
 
+def ledger_finished(led: Ledger) -> bool | None:
+    """Whether the loop of ``led`` is done, by the loop's own test: its last finished step reached
+    ``loop.steps``, its test accuracy reached ``loop.target_accuracy`` (when > 0), or no pool sample is left.
+
+    False for a ledger without a finished step; None when the config does not record ``loop.steps`` (a
+    ledger written by hand or by another tool: nothing says how far it was meant to go)."""
+    st = led.steps()
+    if not len(st):
+        return False
+    planned = led.planned_steps
+    if planned is None:
+        return None
+    if int(st.step[-1]) >= planned:
+        return True
+    loop = led.config.get("loop") or {}
+    target = float(loop.get("target_accuracy") or 0.0)
+    if target > 0 and float(st.column("accuracy")[-1]) >= target:
+        return True
+    return led.unlabelled_count() == 0
+
+
+def split_in_progress(
+    ledgers: dict[str, list[Ledger]],
+) -> tuple[dict[str, list[Ledger]], dict[str, list[Ledger]]]:
+    """Split each strategy's repeats into (used, set aside): used are the finished repeats (`ledger_finished`
+    True, or None: unknown plan counts as finished); when a strategy has none, the started ones (at least
+    one finished step). Set aside: the others, always including ledgers without a finished step. A
+    strategy all of whose ledgers are set aside is only in the second dict."""
+    used: dict[str, list[Ledger]] = {}
+    aside: dict[str, list[Ledger]] = {}
+    for s, group in ledgers.items():
+        state = [(led, ledger_finished(led)) for led in group]
+        keep = [led for led, f in state if f is not False]
+        if not keep:
+            keep = [led for led in group if len(led.steps())]
+        if keep:
+            used[s] = keep
+        rest = [led for led in group if led not in keep]
+        if rest:
+            aside[s] = rest
+    return used, aside
+
+
+def _progress_notes(used: dict[str, list[Ledger]], aside: dict[str, list[Ledger]]) -> list[str]:
+    """One note per strategy with repeats set aside or in progress (what `split_in_progress` did)."""
+
+    def where(led: Ledger) -> str:
+        n, planned = len(led.steps()), led.planned_steps
+        of = f" of {planned + 1}" if planned is not None else ""
+        return f"repeat {led.repeat} ({n}{of} steps finished)"
+
+    notes = []
+    for s in sorted(set(used) | set(aside), key=strategy_sort_key):
+        mine, rest = used.get(s, []), aside.get(s, [])
+        unfinished = [led for led in mine if ledger_finished(led) is False]
+        if unfinished:
+            notes.append(
+                f"{s}: no repeat has finished yet; its curves are of the {len(mine)} started "
+                f"repeat(s), in progress: "
+                + ", ".join(where(led) for led in unfinished)
+                + (f"; not started: {', '.join(str(led.repeat) for led in rest)}" if rest else "")
+            )
+        elif rest:
+            notes.append(
+                f"{s}: {len(mine)} of {len(mine) + len(rest)} repeats finished and used"
+                + (f" ({', '.join(str(led.repeat) for led in mine)})" if mine else "")
+                + "; unfinished, left out: "
+                + ", ".join(where(led) for led in rest)
+            )
+    return notes
+
+
 @dataclass
 class Run:
-    """A run folder: its metadata and its ledgers grouped by strategy (repeats sorted)."""
+    """A run folder: its metadata and its ledgers grouped by strategy (repeats sorted).
+
+    ``ledgers``: the repeats every curve and table uses (`split_in_progress`); ``in_progress``: the
+    unfinished repeats set aside (strategy -> ledgers), which `notes` name."""
 
     path: Path
     info: dict[str, Any]
@@ -234,6 +329,7 @@ class Run:
     recall: dict[str, Any] | None
     class_names: list[str]
     notes: list[str] = field(default_factory=list)
+    in_progress: dict[str, list[Ledger]] = field(default_factory=dict)
 
     @property
     def setting(self) -> str:
@@ -309,6 +405,9 @@ def load_run(run_dir: Path | str) -> Run:
     for s in info.get("strategies", []) or []:
         if s not in ledgers:
             notes.append(f"strategy {s!r} is in run.json but has no ledger yet")
+    names = _class_names(run_dir, info, ledgers)
+    ledgers, aside = split_in_progress(ledgers)
+    notes += _progress_notes(ledgers, aside)
     full_path = run_dir / "full" / "metrics.json"
     full = _read_json(full_path) if full_path.is_file() else None
     if full is None:
@@ -321,8 +420,9 @@ def load_run(run_dir: Path | str) -> Run:
         ledgers=ledgers,
         full_metrics=full,
         recall=recall,
-        class_names=_class_names(run_dir, info, ledgers),
+        class_names=names,
         notes=notes,
+        in_progress=aside,
     )
 
 
@@ -330,6 +430,8 @@ def extend_run(run: Run, other: Run) -> Run:
     """``run`` with the longer ledgers of ``other``: a run of the same stores and config that only differs
     in ``loop.steps`` / ``loop.target_accuracy`` (e.g. the Baseline run on for more steps, so that Table I
     can say where it reaches a level the grid's last step does not).
+    Unfinished repeats of either run take part, and the merged repeats are split again
+    (`split_in_progress`).
 
     ``workers``, ``loop.full_reference`` and ``loop.keep_checkpoints`` may differ too (they do not change
     what is computed). For each (strategy, repeat) the ledger with more finished steps is kept; strategies
@@ -352,9 +454,12 @@ def extend_run(run: Run, other: Run) -> Run:
             + ", ".join(f"loop.{k}" for k in RESUMABLE_LOOP_KEYS)
             + " may differ"
         )
-    ledgers = {s: list(group) for s, group in run.ledgers.items()}
-    notes = list(run.notes)
-    for s, group in other.ledgers.items():
+    ledgers = _all_ledgers(run)
+    stale = set(_progress_notes(run.ledgers, run.in_progress)) | set(
+        _progress_notes(other.ledgers, other.in_progress)
+    )
+    notes = [n for n in run.notes if n not in stale]
+    for s, group in _all_ledgers(other).items():
         mine = {led.repeat: led for led in ledgers.get(s, [])}
         for led in group:
             old = mine.get(led.repeat)
@@ -372,4 +477,14 @@ def extend_run(run: Run, other: Run) -> Run:
             mine[led.repeat] = led
             notes.append(msg)
         ledgers[s] = [mine[r] for r in sorted(mine)]
-    return dataclasses.replace(run, ledgers=ledgers, notes=notes)
+    used, aside = split_in_progress(ledgers)
+    notes += _progress_notes(used, aside)
+    return dataclasses.replace(run, ledgers=used, notes=notes, in_progress=aside)
+
+
+def _all_ledgers(run: Run) -> dict[str, list[Ledger]]:
+    """Every ledger of ``run``, used and set aside, by strategy (repeats sorted)."""
+    out = {s: list(group) for s, group in run.ledgers.items()}
+    for s, group in run.in_progress.items():
+        out.setdefault(s, []).extend(group)
+    return {s: sorted(g, key=lambda led: led.repeat) for s, g in out.items()}

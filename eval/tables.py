@@ -22,7 +22,7 @@ import csv
 import io
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -175,6 +175,17 @@ class TableOne:
     acc_full: float
     mse_full: float
     baseline: str | None
+    repeats: dict[str, tuple[int, ...]] = field(default_factory=dict)  # strategy -> the repeats used
+    in_progress: dict[str, tuple[int, ...]] = field(default_factory=dict)  # -> unfinished, left out
+
+    def row_name(self, strategy: str) -> str:
+        """The row's label: the display name, and with repeats left out, how many were used."""
+        name = display_name(strategy)
+        left = self.in_progress.get(strategy)
+        if not left:
+            return name
+        used = self.repeats.get(strategy, ())
+        return f"{name} ({len(used)} finished repeats; unfinished: {', '.join(f'r{r}' for r in left)})"
 
 
 def table_one(
@@ -223,7 +234,11 @@ def table_one(
                     )
                 )
             cells[s] = new
-    return TableOne(cells, tuple(cls_levels), tuple(loc_levels), rule, two_sided, acc_full, mse_full, base)
+    used = {s: tuple(led.repeat for led in run.ledgers.get(s, [])) for s in cells}
+    aside = {s: tuple(led.repeat for led in g) for s, g in run.in_progress.items() if s in cells and g}
+    return TableOne(
+        cells, tuple(cls_levels), tuple(loc_levels), rule, two_sided, acc_full, mse_full, base, used, aside
+    )
 
 
 def _fmt_n(v: float | None, n_max: float | None = None) -> str:
@@ -263,7 +278,7 @@ def table_one_markdown(t: TableOne, per_repeat: bool = False) -> str:
             cells.append(txt)
         # a strategy without an MSE curve gets empty loc cells
         cells += [""] * (len(head) - 1 - len(cells))
-        lines.append(f"| {display_name(s)} | " + " | ".join(cells) + " |")
+        lines.append(f"| {t.row_name(s)} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -300,7 +315,7 @@ def table_one_html(t: TableOne, per_repeat: bool = False) -> str:
                 txt += "<br><small>" + _html.escape(" / ".join(_fmt_n(v) for v in c.n_repeats)) + "</small>"
             tds.append(f"<td>{txt}</td>")
         tds += ["<td></td>"] * (nc + nl - len(tds))
-        out.append(f"<tr><td>{_html.escape(display_name(s))}</td>{''.join(tds)}</tr>")
+        out.append(f"<tr><td>{_html.escape(t.row_name(s))}</td>{''.join(tds)}</tr>")
     out.append("</tbody></table>")
     return "\n".join(out)
 
@@ -322,6 +337,7 @@ def table_one_rows(t: TableOne) -> list[dict[str, object]]:
                 "n_max_finished": int(round(c.n_max)),
                 "saving_percent": "" if c.saving is None else round(c.saving, 2),
                 "saving_is_lower_bound": c.saving_is_bound,
+                "repeats_used": len(t.repeats.get(s, c.n_repeats)),
                 "n_repeat_mean": "" if c.n_repeat_mean is None else round(c.n_repeat_mean, 1),
                 "n_repeat_std": "" if c.n_repeat_std is None else round(c.n_repeat_std, 1),
             }

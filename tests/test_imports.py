@@ -3,6 +3,9 @@
 Imports flow one way, ``core <- kitti <- proposals <- frustum <- detector <- active``; ``eval`` never
 imports ``active``; ``core`` imports no stage; no stage imports the command-line package ``frustal``; no
 stage imports another stage's command-line module (``*.cli``). Imports inside functions count too.
+
+The seams between modules: a private name (``_name``) is imported only within its own package, and a
+command-line module stands on public functions, never on another command-line module.
 """
 
 from __future__ import annotations
@@ -25,24 +28,52 @@ STAGES = tuple(ALLOWED)
 FORBIDDEN = {"frustal"}
 
 
+def package_of(module: str) -> str:
+    """The package a module (dotted name) belongs to: itself for a package's ``__init__``."""
+    return module.removesuffix(".__init__") if module.endswith(".__init__") else module.rsplit(".", 1)[0]
+
+
+def _from_module(node: ast.ImportFrom, module: str) -> str:
+    """The absolute module name of ``from X import ...`` in `module`."""
+    if not node.level:
+        return node.module or ""
+    parts = package_of(module).split(".")  # relative: resolve against this module's package
+    base = ".".join(parts[: len(parts) - node.level + 1])
+    return f"{base}.{node.module}" if node.module else base
+
+
 def imported_modules(source: str, module: str) -> list[tuple[int, str]]:
     """(line, absolute module name) of every import in `source`, the module `module` (dotted name);
     ``from a import b`` counts as importing ``a`` and ``a.b`` (b may be a submodule)."""
-    package = module.removesuffix(".__init__") if module.endswith(".__init__") else module.rsplit(".", 1)[0]
     found: list[tuple[int, str]] = []
     for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.Import):
             found += [(node.lineno, a.name) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
-            if node.level:  # relative: resolve against this module's package
-                parts = package.split(".")
-                base = ".".join(parts[: len(parts) - node.level + 1])
-                name = f"{base}.{node.module}" if node.module else base
-            else:
-                name = node.module or ""
+            name = _from_module(node, module)
             found.append((node.lineno, name))
             found += [(node.lineno, f"{name}.{a.name}") for a in node.names if a.name != "*"]
     return found
+
+
+def seam_violations(source: str, module: str) -> list[str]:
+    """Every import of `source` (module `module`) across a seam: a private name (``_x``, not ``__x__``)
+    from a module of another package, or anything from another command-line module (``*.cli``) into a
+    command-line module."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        name = _from_module(node, module)
+        where = f"{module}:{node.lineno} imports from {name}"
+        is_package = (REPO / name.replace(".", "/") / "__init__.py").is_file()
+        home = name if is_package else package_of(name)
+        private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+        if private and home != package_of(module):
+            out.append(f"{where} the private {', '.join(private)}: only its own package may")
+        if module.endswith(".cli") and name.endswith(".cli") and name != module:
+            out.append(f"{where}: a command-line module uses public functions, not another command's module")
+    return out
 
 
 def violations(source: str, module: str) -> list[str]:
@@ -199,3 +230,26 @@ def test_the_grid_and_its_executors_import_no_circle() -> None:
     assert set(GRID_MODULES) <= set(graph)
     circles = [" -> ".join(c) for m in GRID_MODULES if (c := circle_through(graph, m)) is not None]
     assert not circles, "a circle of imports through the grid:\n" + "\n".join(circles)
+
+
+def test_every_module_keeps_to_the_seams() -> None:
+    mods = [*stage_modules(), *((f"frustal.{p.stem}", p) for p in sorted((REPO / "frustal").glob("*.py")))]
+    bad = [v for module, path in mods for v in seam_violations(path.read_text(), module)]
+    assert not bad, "imports across a seam:\n" + "\n".join(bad)
+
+
+@pytest.mark.parametrize(
+    "module, source, across",
+    [
+        ("active.labelling.cli", "def f():\n    from active.cli import _open_run, _strategy_of\n", True),
+        ("active.labelling.cli", "from active.cli import ACTIONS", True),
+        ("active.labelling.desk", "from active.loop import _kept_answers", True),
+        ("eval.tables", "from core.io import _atomic_write", True),
+        ("active.labelling.cli", "from active.runs import ledger_strategy, open_run", False),
+        ("kitti.synth.camera", "from kitti.synth.textures import _noise_textures", False),
+        ("kitti.synth.lidar", "from .textures import _noise_textures\nfrom . import __version__", False),
+        ("active.cli", "from active.cells import cell_lock", False),
+    ],
+)
+def test_an_import_across_a_seam_is_told_from_one_along_it(module: str, source: str, across: bool) -> None:
+    assert bool(seam_violations(source, module)) == across

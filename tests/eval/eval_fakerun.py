@@ -31,7 +31,10 @@ def npy(a: np.ndarray) -> bytes:
     return buf.getvalue()
 
 
-def create_ledger(path: Path, strategy: str, repeat: int, seed: int = 0) -> sqlite3.Connection:
+def create_ledger(
+    path: Path, strategy: str, repeat: int, seed: int = 0, config: dict | None = None
+) -> sqlite3.Connection:
+    """A ledger with the schema and its config rows (``config``: the resolved config, {} by default)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     con = sqlite3.connect(path)
     con.execute("PRAGMA synchronous=OFF")  # test data: no fsync per step
@@ -48,7 +51,12 @@ def create_ledger(path: Path, strategy: str, repeat: int, seed: int = 0) -> sqli
     )
     con.executemany(
         "INSERT INTO config VALUES (?, ?)",
-        [("strategy", strategy), ("repeat", str(repeat)), ("seed", str(seed)), ("config", json.dumps({}))],
+        [
+            ("strategy", strategy),
+            ("repeat", str(repeat)),
+            ("seed", str(seed)),
+            ("config", json.dumps(config or {})),
+        ],
     )
     con.commit()
     return con
@@ -128,8 +136,12 @@ def make_fake_run(
     recall: bool = True,
     seed: int = 0,
     classes: list[str] | None = None,
+    record_plan: bool = False,
 ) -> Path:
-    """Write RUN/run.json, RUN/full/metrics.json, RUN/recall.json and RUN/ledgers/*.sqlite; return RUN."""
+    """Write RUN/run.json, RUN/full/metrics.json, RUN/recall.json and RUN/ledgers/*.sqlite; return RUN.
+
+    ``record_plan``: the ledgers' config records ``loop.steps`` = ``n_steps``, as the loop's ledgers do (so
+    that a repeat that stopped early reads as unfinished)."""
     strategies = list(ALL_STRATEGIES if strategies is None else strategies)
     classes = list(CLASSES if classes is None else classes)
     n_cls = len(classes)
@@ -189,7 +201,8 @@ def make_fake_run(
     test_labels = rng.choice(n_cls, size=n_test, p=ratios)
     for s in strategies:
         for r in range(repeats):
-            con = create_ledger(root / "ledgers" / f"{s}__r{r}.sqlite", s, r, seed=r)
+            plan = {"loop": {"steps": n_steps}} if record_plan else None
+            con = create_ledger(root / "ledgers" / f"{s}__r{r}.sqlite", s, r, seed=r, config=plan)
             lstep = np.full(n_pool, -1)
             init = np.concatenate(
                 [
@@ -257,3 +270,18 @@ def make_fake_run(
                 )
             con.close()
     return root
+
+
+def add_unfinished_repeat(root: Path, strategy: str, repeat: int, steps: int = 0, n_steps: int = 12) -> Path:
+    """A repeat started but not finished: a ledger of ``strategy`` / ``repeat`` whose loop was to run
+    ``n_steps`` query steps, with ``steps`` finished ones (0: created, no step yet). Returns the ledger."""
+    path = root / "ledgers" / f"{strategy}__r{repeat}.sqlite"
+    if path.exists():
+        path.unlink()
+    con = create_ledger(path, strategy, repeat, seed=repeat, config={"loop": {"steps": n_steps}})
+    with con:  # a pool with samples left to query (an empty pool would end the loop)
+        con.executemany("INSERT INTO pool VALUES (?, 0, NULL)", [(i,) for i in range(50)])
+    for k in range(steps):
+        write_step(con, k, 1000 + 200 * k, 0.5, 0.05)
+    con.close()
+    return path

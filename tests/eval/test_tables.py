@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from eval_fakerun import TAU, make_fake_run
+from eval_fakerun import TAU, add_unfinished_repeat, make_fake_run
 
 from eval import tables
 from eval.curves import learning_curves
-from eval.ledger_io import load_run
+from eval.ledger_io import extend_run, ledger_finished, load_run
 
 
 def test_samples_to_reach_rules() -> None:
@@ -207,3 +207,75 @@ def test_versus_baseline_counts_steps_by_hand() -> None:
     assert r["MSE <= Baseline (share of steps)"] == pytest.approx(2 / 3)
     assert r["mean relative MSE difference"] == pytest.approx((-0.5 + 0.0 + 1.0) / 3)
     assert tables.versus_baseline({"ensemble-entropy": s_acc}, {}) == []
+
+
+def _grid(root: Path, n_steps: int = 10) -> Path:
+    return make_fake_run(
+        root,
+        strategies=["random", "ensemble-entropy"],
+        repeats=3,
+        n_steps=n_steps,
+        with_arrays=False,
+        recall=False,
+        record_plan=True,
+    )
+
+
+def test_an_unfinished_repeat_is_left_out_of_table_one(tmp_path: Path) -> None:
+    """A grid in progress: one repeat of a strategy started (a ledger without a step), two finished. Table
+    I and the step-by-step comparison use the two, and say so; with the empty repeat in, every cell was
+    n.r. and no step was compared."""
+    done = load_run(_grid(tmp_path / "done"))
+    root = _grid(tmp_path / "busy")
+    add_unfinished_repeat(root, "ensemble-entropy", 2, steps=0, n_steps=10)
+    run = load_run(root)
+    assert [led.repeat for led in run.ledgers["ensemble-entropy"]] == [0, 1]
+    assert [led.repeat for led in run.in_progress["ensemble-entropy"]] == [2]
+    note = next(n for n in run.notes if n.startswith("ensemble-entropy:"))
+    assert "2 of 3 repeats finished" in note and "repeat 2 (0 of 11 steps finished)" in note
+    ref, t1 = tables.table_one(done), tables.table_one(run)
+    # the fake repeats are noise-free, so two finished repeats give the three's crossings
+    got = [(c.n_mean, c.saving) for c in t1.cells["ensemble-entropy"]]
+    assert got == [(c.n_mean, c.saving) for c in ref.cells["ensemble-entropy"]]
+    assert sum(c.n_mean is not None for c in t1.cells["ensemble-entropy"]) >= 3
+    assert t1.repeats["ensemble-entropy"] == (0, 1) and t1.in_progress == {"ensemble-entropy": (2,)}
+    md = tables.table_one_markdown(t1)
+    assert "| Ensemble + Entropy (2 finished repeats; unfinished: r2) |" in md
+    assert "| Baseline |" in md and "unfinished" not in tables.table_one_markdown(ref)
+    rows = [r for r in tables.table_one_rows(t1) if r["strategy"] == "ensemble-entropy"]
+    assert {r["repeats_used"] for r in rows} == {2}
+    vs = tables.versus_baseline(learning_curves(run), learning_curves(run, "mse"))
+    assert vs[0]["steps compared"] == 10
+
+
+def test_finished_means_the_loop_is_done(tmp_path: Path) -> None:
+    root = _grid(tmp_path / "R", n_steps=6)
+    # repeat 2 stopped at step 3 of 6: left out while repeats 0 and 1 are finished
+    add_unfinished_repeat(root, "ensemble-entropy", 2, steps=4, n_steps=6)
+    run = load_run(root)
+    assert [ledger_finished(led) for led in run.ledgers["ensemble-entropy"]] == [True, True]
+    assert [ledger_finished(led) for led in run.in_progress["ensemble-entropy"]] == [False]
+    # a strategy none of whose repeats has finished keeps the started ones (the curves of a young grid)
+    for r in range(3):
+        add_unfinished_repeat(root, "mc-entropy", r, steps=2 if r < 2 else 0, n_steps=6)
+    run = load_run(root)
+    assert [led.repeat for led in run.ledgers["mc-entropy"]] == [0, 1]
+    assert [led.repeat for led in run.in_progress["mc-entropy"]] == [2]
+    assert any(n.startswith("mc-entropy: no repeat has finished yet") for n in run.notes)
+    # ledgers that record no plan (loop.steps): any with a step counts as finished
+    plain = load_run(make_fake_run(tmp_path / "P", strategies=["random"], repeats=2, with_arrays=False))
+    assert [ledger_finished(led) for led in plain.ledgers["random"]] == [None, None]
+
+
+def test_extending_a_grid_in_progress(tmp_path: Path) -> None:
+    """The Baseline run on for more steps while one of its repeats is still running: the merged run uses
+    the finished longer ledgers and marks the one in progress."""
+    grid = _grid(tmp_path / "G", n_steps=4)
+    ext = _grid(tmp_path / "E", n_steps=8)
+    (ext / "run.json").write_text((grid / "run.json").read_text())  # the same stores and config
+    add_unfinished_repeat(ext, "random", 2, steps=6, n_steps=8)
+    run = extend_run(load_run(grid), load_run(ext))
+    base = run.ledgers["random"]
+    assert [(led.repeat, len(led.finished_steps())) for led in base] == [(0, 9), (1, 9)]
+    assert [(led.repeat, len(led.finished_steps())) for led in run.in_progress["random"]] == [(2, 6)]
+    assert sum("random: 2 of 3 repeats finished" in n for n in run.notes) == 1
