@@ -204,36 +204,62 @@ def configure_savings(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--crossing", choices=READS, default="step", help="read at the step or 'interpolate'")
     parser.add_argument("--bootstrap", type=int, default=2000, help="resamples (default 2000)")
     parser.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default 0)")
+    parser.add_argument(
+        "--pair",
+        action="append",
+        default=[],
+        metavar="A,B",
+        help="the paired bootstrap of saving(A) - saving(B), two strategies of the same sets and repeats "
+        "(repeatable)",
+    )
+    parser.add_argument(
+        "--against",
+        default=None,
+        metavar="REF",
+        help="the paired difference of every other strategy against REF",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the intervals as JSON here")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also write DIR/savings.md (what is printed), DIR/savings.json and DIR/savings.csv",
+    )
 
 
 def run_savings(args: argparse.Namespace) -> int:
-    """Table I's savings with 95% bootstrap intervals: each folder on its own, then pooled."""
-    import dataclasses
-
+    """Table I's savings with 95% bootstrap intervals: each folder on its own, then pooled, within sets
+    and over sets (with the leave-one-set-out coverage), and the paired differences asked for."""
     from core.io import write_json
-    from core.names import display_name
-    from eval.savings import savings_table
-    from eval.tables import CLS_LEVELS, LOC_LEVELS
+    from eval.savings import savings_document
 
     if args.bootstrap < 1:
         raise ValueError(f"--bootstrap must be >= 1, got {args.bootstrap}")
-    levels = {"cls": CLS_LEVELS, "loc": LOC_LEVELS}
-    groups = [(str(f), [f]) for f in args.folders] if len(args.folders) > 1 else []
-    groups.append(("pooled" if len(args.folders) > 1 else str(args.folders[0]), list(args.folders)))
-    head = [f"acc {100 * v:g}%" for v in CLS_LEVELS] + [f"MSE {100 * v:g}%" for v in LOC_LEVELS]
-    record = []
-    for label, folders in groups:
-        table = savings_table(
-            folders, levels, args.baseline, args.rule, args.crossing, n_boot=args.bootstrap, seed=args.seed
-        )
-        print(f"\n{label}: saving vs {display_name(args.baseline)}, 95% bootstrap interval")
-        print("| strategy | " + " | ".join(head) + " |")
-        print("|---|" + "---|" * len(head))
-        for s, cells in table.items():
-            print(f"| {display_name(s)} | " + " | ".join(iv.text() for iv in cells) + " |")
-            record += [{"data sets": label, **dataclasses.asdict(iv)} for iv in cells]
+    pairs = []
+    for spec in args.pair:
+        names = [x.strip() for x in spec.split(",") if x.strip()]
+        if len(names) != 2 or names[0] == names[1]:
+            raise ValueError(f"--pair {spec!r}: expected two different strategies, A,B")
+        pairs.append((names[0], names[1]))
+    doc = savings_document(
+        args.folders,
+        baseline=args.baseline,
+        rule=args.rule,
+        read=args.crossing,
+        n_boot=args.bootstrap,
+        seed=args.seed,
+        pairs=pairs,
+        against=args.against,
+    )
+    print(doc.markdown, end="")
     if args.json is not None:
-        write_json(args.json, {"crossing": args.crossing, "rule": args.rule, "intervals": record})
+        write_json(args.json, doc.record)
         print(f"\nwrote {args.json}")
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "savings.md").write_text(doc.markdown)
+        write_json(args.out / "savings.json", doc.record)
+        (args.out / "savings.csv").write_text(doc.csv)
+        print(f"\nwrote {args.out}/savings.md, savings.json, savings.csv")
     return 0

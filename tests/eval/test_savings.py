@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from eval_fakerun import make_fake_run
+from eval_fakerun import add_unfinished_repeat, make_fake_run
 
 from eval import savings, tables
 from eval.ledger_io import load_run
@@ -167,3 +167,163 @@ def test_sets_with_other_initial_sizes_pool_by_step() -> None:
     iv = savings.saving_interval([a, b], [base, base_b], 0.06, n_boot=10)
     # pooled strategy error at step 1: 0.05 (within 0.06) -> 534.5 labels; Baseline at step 2: 634.5
     assert iv.n_strategy == pytest.approx(534.5) and iv.n_baseline == pytest.approx(634.5)
+
+
+def _step_curves(name: str, n: np.ndarray, at: list[float]) -> ErrorCurves:
+    """One repeat per entry of ``at``: error 0.1 before that labelled count, 0 from it (a step function)."""
+    return ErrorCurves(name, n, np.array([[0.1 if x < a else 0.0 for x in n] for a in at]))
+
+
+N = np.arange(0, 2001, 200.0)
+
+
+def test_within_set_draws_are_the_resampler_of_before() -> None:
+    """The within-set draw takes, set by set, the strategy's repeats then the Baseline's: the committed
+    intervals stay reproducible."""
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    draw = savings.draw_units(rng_a, [(3, 2), (4, 3)], "repeats")
+    assert [k for k, _ in draw] == [0, 1]
+    expected = [rng_b.integers(0, r, r) for r in (3, 2, 4, 3)]
+    got = [idx for _, groups in draw for idx in groups]
+    assert all(np.array_equal(g, e) for g, e in zip(got, expected))
+    sets = savings.draw_units(np.random.default_rng(1), [(3, 3)] * 4, "sets")
+    assert len(sets) == 4 and all(0 <= k < 4 and len(g) == 2 for k, g in sets)
+    with pytest.raises(ValueError, match="resampling"):
+        savings.draw_units(rng_a, [(3, 3)], "cases")
+
+
+def _two_sets_of_known_savings() -> tuple[list[ErrorCurves], list[ErrorCurves]]:
+    # set A: the strategy's three identical repeats reach 0.02 at 800, set B at 1200; the Baseline at 1600
+    strategy = [_step_curves("s", N, [800] * 3), _step_curves("s", N, [1200] * 3)]
+    baseline = [_step_curves("random", N, [1600] * 3)] * 2
+    return strategy, baseline
+
+
+def test_set_level_interval_spans_the_sets() -> None:
+    strategy, baseline = _two_sets_of_known_savings()
+    within = savings.saving_interval(strategy, baseline, 0.02, n_boot=400, seed=3)
+    over = savings.saving_interval(strategy, baseline, 0.02, n_boot=400, seed=3, resample="sets")
+    # pooled, the mean curve is within once set B's repeats are: 1200 against 1600 = 25 %
+    assert within.point == over.point == pytest.approx(25.0)
+    # identical repeats within each set: drawing them changes nothing
+    assert within.lo == pytest.approx(25.0) and within.hi == pytest.approx(25.0)
+    # drawing the sets: {A, A} (probability 1/4) saves 50 %, {A, B} and {B, B} 25 %
+    assert over.lo == pytest.approx(25.0) and over.hi == pytest.approx(50.0)
+    assert over.resample == "sets" and over.n_sets == 2 and over.repeats == (3, 3)
+    assert over.baseline_repeats == (3, 3)
+
+
+def test_leave_one_set_out_coverage_by_hand() -> None:
+    # three sets saving 50, 25 and 25 %
+    strategy = [_step_curves("s", N, [at] * 3) for at in (800, 1200, 1200)]
+    baseline = [_step_curves("random", N, [1600] * 3)] * 3
+    cov = savings.leave_one_set_out(strategy, baseline, 0.02, n_boot=400, seed=2)
+    points = [p for p, _, _ in cov.folds]
+    assert points == pytest.approx([50.0, 25.0, 25.0])
+    # A out: B and C give [25, 25], which misses A's 50; B out: A and C give [25, 50], which holds 25
+    assert cov.folds[0][1:] == pytest.approx((25.0, 25.0))
+    assert cov.folds[1][1:] == pytest.approx((25.0, 50.0))
+    assert (cov.covered, cov.judged, cov.text()) == (2, 3, "2/3")
+    with pytest.raises(ValueError, match="two data sets"):
+        savings.leave_one_set_out(strategy[:1], baseline[:1], 0.02)
+
+
+def test_paired_difference_of_a_known_lead() -> None:
+    # B's repeat r comes within 200 labels after A's repeat r (same seeds: the same units), the Baseline
+    # at 2000: A saves 10 points more in every draw, though the repeats spread both savings widely
+    a = _step_curves("a", N, [600, 800, 1000])
+    b = _step_curves("b", N, [800, 1000, 1200])
+    base = _step_curves("random", N, [2000] * 3)
+    ia = savings.saving_interval([a], [base], 0.02, n_boot=500, seed=4)
+    ib = savings.saving_interval([b], [base], 0.02, n_boot=500, seed=4)
+    assert ia.point - ib.point == pytest.approx(10.0)
+    assert ia.lo < ib.hi  # the two intervals overlap ...
+    d = savings.difference_interval([a], [b], [base], 0.02, n_boot=500, seed=4)
+    # ... the paired difference is exactly 10 points
+    assert d.point == pytest.approx(10.0)
+    assert d.lo == pytest.approx(10.0) and d.hi == pytest.approx(10.0) and d.above == 1.0
+    assert d.text() == "+10 [+10, +10]"
+    # over two sets of such pairs, drawn by set then repeat: still 10
+    d2 = savings.difference_interval([a, a], [b, b], [base, base], 0.02, n_boot=200, resample="sets")
+    assert d2.lo == pytest.approx(10.0) and d2.hi == pytest.approx(10.0) and d2.n_sets == 2
+    with pytest.raises(ValueError, match="same repeats"):
+        savings.difference_interval([a], [_step_curves("b", N, [800, 1000])], [base], 0.02)
+
+
+@pytest.fixture(scope="module")
+def three_strategy_sets(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("sets3")
+    kw = dict(
+        strategies=["random", "mc-entropy", "ensemble-entropy"],
+        repeats=3,
+        n_steps=24,
+        n_pool=8000,
+        with_arrays=False,
+    )
+    return (
+        make_fake_run(root / "A", noise=0.004, seed=1, **kw),
+        make_fake_run(root / "B", noise=0.004, seed=2, **kw),
+    )
+
+
+def test_savings_cli_writes_both_intervals_coverage_and_pairs(
+    three_strategy_sets: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import csv
+    import json
+
+    from frustal.cli import main
+
+    a, b = three_strategy_sets
+    out = tmp_path / "out"
+    args = [
+        "savings",
+        str(a),
+        str(b),
+        "--bootstrap",
+        "40",
+        "--against",
+        "ensemble-entropy",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    md = (out / "savings.md").read_text()
+    assert md in printed
+    assert "two-stage bootstrap interval" in md and "leave one set out (2 folds)" in md
+    assert "| MC-dropout + Entropy - Ensemble + Entropy | repeats within each set (2 x 3) |" in md
+    assert "| MC-dropout + Entropy - Ensemble + Entropy | sets, then repeats within each (2 x 3) |" in md
+    doc = json.loads((out / "savings.json").read_text())
+    kinds = {(r["data sets"], r["resample"]) for r in doc["intervals"]}
+    assert kinds == {(str(a), "repeats"), (str(b), "repeats"), ("pooled", "repeats"), ("pooled", "sets")}
+    cov = doc["coverage"]
+    assert len(cov) == 2 * 8 and all(len(c["folds"]) == 2 and c["judged"] <= 2 for c in cov)
+    assert [f["left out"] for f in cov[0]["folds"]] == [str(a), str(b)]
+    diffs = doc["differences"]
+    assert {(d["strategy"], d["other"], d["resample"]) for d in diffs} == {
+        ("mc-entropy", "ensemble-entropy", "repeats"),
+        ("mc-entropy", "ensemble-entropy", "sets"),
+    }
+    # the fake MC-dropout curve (tau 1000) lags the ensemble's (tau 900): its saving is lower at 5 %
+    five = next(d for d in diffs if d["level"] == 0.05 and d["resample"] == "repeats")
+    assert five["point"] < 0
+    rows = list(csv.DictReader((out / "savings.csv").open()))
+    assert {r["table"] for r in rows} == {"saving", "coverage", "difference"}
+    assert main(["savings", str(a), "--pair", "mc-entropy,nope"]) == 1
+    assert "'nope'" in capsys.readouterr().err
+
+
+def test_savings_use_the_finished_repeats(tmp_path: Path) -> None:
+    kw = dict(strategies=["random", "ensemble-entropy"], repeats=3, n_steps=16, with_arrays=False)
+    done = load_run(make_fake_run(tmp_path / "done", record_plan=True, **kw))
+    root = make_fake_run(tmp_path / "busy", record_plan=True, **kw)
+    add_unfinished_repeat(root, "ensemble-entropy", 2, steps=0, n_steps=16)
+    busy = load_run(root)
+    levels = {"cls": (0.10, 0.08)}  # levels the fake Baseline reaches within 16 steps
+    a = savings.savings_table([done], levels, n_boot=20)["ensemble-entropy"]
+    b = savings.savings_table([busy], levels, n_boot=20)["ensemble-entropy"]
+    assert [iv.repeats for iv in b] == [(2,)] * 2 and [iv.repeats for iv in a] == [(3,)] * 2
+    # noise-free repeats: two finished repeats give the three's savings (the empty one made them n.r.)
+    assert [iv.point for iv in b] == pytest.approx([iv.point for iv in a])
+    assert all(iv.point is not None for iv in b)
