@@ -34,6 +34,22 @@ if TYPE_CHECKING:
 ACTIONS = ("query", "label")
 
 
+def strategy_names() -> list[str]:
+    """Every strategy name `active.queries.parse_strategy` accepts: ``random``, then each estimator prefix
+    with each registered query function (plug-ins included) that it allows, so the help lists what the
+    registries hold."""
+    from active.queries import ESTIMATOR_PREFIXES, QUERIES, parse_strategy
+
+    names = ["random"]
+    for est in ESTIMATOR_PREFIXES:
+        for query in QUERIES.names():
+            try:
+                names.append(parse_strategy(f"{est}-{query}").name)
+            except ValueError:  # e.g. a query that needs samples on a single softmax
+                continue
+    return names
+
+
 def configure_active(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("target", metavar="RUN|query|label", help="the run folder, or a sub-action")
     parser.add_argument("run", nargs="?", metavar="RUN", help="the run folder (after query/label)")
@@ -43,8 +59,8 @@ def configure_active(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--strategies",
         default=None,
-        help="comma-separated: random, softmax-entropy, mc-entropy, mc-mi, ensemble-entropy, ensemble-mi, "
-        "<softmax|mc|ensemble>-<margin|varratio> (default: the paper's six; a resumed run: its own)",
+        help="comma-separated, of: " + ", ".join(strategy_names()) + " (default: the paper's six; a "
+        "resumed run: its own)",
     )
     g.add_argument(
         "--repeats", type=int, default=None, help="repeats, other seeds (default 3; a resumed run: its own)"
