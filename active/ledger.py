@@ -152,7 +152,9 @@ class Ledger:
                 pool_labels = np.asarray(pool_labels)
                 if pool_labels.shape != (n_pool,):
                     raise ValueError(f"pool_labels shape {pool_labels.shape} != ({n_pool},)")
-                rows: list[tuple[int, int | None, None]] = [(i, int(pool_labels[i]), None) for i in range(n_pool)]
+                rows: list[tuple[int, int | None, None]] = [
+                    (i, int(pool_labels[i]), None) for i in range(n_pool)
+                ]
             else:
                 rows = [(i, None, None) for i in range(n_pool)]
             con.executemany("INSERT INTO pool (sample, label, labelled_step) VALUES (?, ?, ?)", rows)
