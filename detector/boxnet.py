@@ -90,6 +90,8 @@ class BoxNet(nn.Module):
     """Segmentation, centre and box networks (module doc). ``templates`` (C, 3): each class's mean
     h, w, l in metres (a buffer, saved with the weights)."""
 
+    templates: torch.Tensor  # the buffer registered in __init__
+
     def __init__(self, cfg: BoxNetConfig) -> None:
         super().__init__()
         self.cfg = cfg
@@ -251,7 +253,7 @@ def box_loss(
     gt_flip = box_corners(centre, hwl, heading + math.pi)
     dist = torch.minimum((pred - gt).norm(dim=2).sum(1), (pred - gt_flip).norm(dim=2).sum(1))
     terms["corners"] = F.huber_loss(dist, torch.zeros_like(dist), delta=1.0)
-    terms["total"] = sum(getattr(weights, name) * value for name, value in terms.items())
+    terms["total"] = sum(getattr(weights, name) * value for name, value in terms.items())  # type: ignore[assignment]
     return terms
 
 
