@@ -256,7 +256,7 @@ def _kitti_sample_files(
         write_atomic(out / "image_2" / f"{s}.png", lambda tmp: shutil.copyfile(image, tmp), **unflushed)
         files["image"] = f"image_2/{s}.png"
     line = label_template(pool, s, calib)
-    write_text(out / "label_2" / f"{s}.txt", line + "\n", within=out)
+    write_atomic(out / "label_2" / f"{s}.txt", lambda tmp: tmp.write_bytes(f"{line}\n".encode()), **unflushed)
     files["template"] = line
     return files
 
