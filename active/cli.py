@@ -372,20 +372,22 @@ def _label(args: argparse.Namespace) -> int:
     info, run = open_run(args.run, args.strategy, args.repeat)
     try:
         pend = run.waiting_batch()
-        if pend is None:
-            done = committed_answers(
-                run.ledger, args.import_file, run.pool, run.class_names, run.background, info.get("data")
-            )
-            if done is None:
-                raise ValueError(
-                    f"{run.name}: no batch waiting for answers; first: frustal active query "
-                    f"{args.run} --export DIR"
-                )
+        # the answers of the last committed batch (the next one may be pending already: a kill in the
+        # middle of this command's --export)
+        done = committed_answers(
+            run.ledger, args.import_file, run.pool, run.class_names, run.background, info.get("data")
+        )
+        if done is not None:
             print(f"{run.name}: step {done} is already in the ledger with these answers; nothing to change")
             _after_commit(run, done)
             if args.export:
                 _export(info, run, args.export)
             return 0
+        if pend is None:
+            raise ValueError(
+                f"{run.name}: no batch waiting for answers; first: frustal active query "
+                f"{args.run} --export DIR"
+            )
         step, batch = pend.step, pend.samples
         # every line is checked before anything is applied; the step then commits in one transaction
         answers = read_answers(

@@ -140,7 +140,8 @@ def test_an_import_killed_then_run_again_is_the_import_without_the_kill(person_r
     want_run = folder_state(ref_run, leave_out=("logs", "locks"))
     want_next = folder_state(tmp_path / "ref_next")
     assert n > len(want_next)  # the training's files, then the next batch's export
-    for kill_at in (1, -1):  # in the step's training (before its commit); just after its commit
+    in_export = n - len(want_next) + 1  # the next batch is pending, its export begun
+    for kill_at in (1, -1, in_export):  # in the step's training; just after its commit; in the export
         run, out = copy_run(base, tmp_path / f"run{kill_at}"), tmp_path / f"next{kill_at}"
         killed = child(kill_at, command(run, out))
         assert killed.returncode == -9, killed.stderr
@@ -149,7 +150,7 @@ def test_an_import_killed_then_run_again_is_the_import_without_the_kill(person_r
         capsys.readouterr()
         assert main(command(run, out)) == 0
         said = capsys.readouterr().out
-        assert ("step 0 is already in the ledger with these answers" in said) == (kill_at == -1), said
+        assert ("step 0 is already in the ledger with these answers" in said) == (kill_at != 1), said
         assert ledger_state(ledger_path(run, "random", 0)) == want_ledger, f"killed at {kill_at}"
         assert folder_state(run, leave_out=("logs", "locks")) == want_run, f"killed at {kill_at}"
         assert folder_state(out) == want_next
