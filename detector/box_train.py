@@ -244,13 +244,15 @@ def train_box_stage(
     net_cfg: BoxNetConfig,
     cfg: BoxTrainConfig,
     resume_path: str | Path | None = None,
+    init: BoxNet | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> tuple[BoxNet, dict[str, Any]]:
     """Train a `BoxNet` on `train` (its class templates measured there) -> (the epoch with the lowest
     validation loss, or the last without `val`, in eval mode; history: one dict a epoch with the training
     loss, the validation figures (`evaluate_box_stage`) and seconds). Deterministic for a seed and a
-    thread count; `resume_path` (module doc) makes it resumable."""
+    thread count; `resume_path` (module doc) makes it resumable; `init`: a trained stage of the same layout
+    to start from (fine-tuning) instead of fresh weights."""
     from tqdm import tqdm
 
     if len(train) == 0:
@@ -259,7 +261,10 @@ def train_box_stage(
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     net = BoxNet(net_cfg)
-    net.set_templates(class_templates(train.hwl, train.labels, net_cfg.num_classes))
+    if init is not None:  # fine-tuning: its weights and class templates are the start
+        net.load_state_dict(init.state_dict())
+    else:
+        net.set_templates(class_templates(train.hwl, train.labels, net_cfg.num_classes))
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda e: 0.5 * (1 + math.cos(math.pi * min(e, cfg.epochs) / cfg.epochs))

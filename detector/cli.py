@@ -53,6 +53,7 @@ from detector.device import add_device_argument, apply_device_argument
 from detector.pipeline import (
     DEFAULT_ENSEMBLE,
     DEFAULT_PRETRAINED_CHECKPOINT,
+    HEADING_SOURCES,
     NMS_IOU,
     NMS_SPACE,
     NMS_SPACES,
@@ -243,6 +244,96 @@ def run_train_heading(args: argparse.Namespace) -> int:
     return 0
 
 
+def configure_train_box(parser: argparse.ArgumentParser) -> None:
+    from detector.box_train import BoxNetConfig, BoxTrainConfig
+
+    parser.add_argument(
+        "store", nargs="+", help="sample store(s) with frustum points (frustal extract --points)"
+    )
+    parser.add_argument("--val", help="validation store: the epoch with the lowest validation loss is kept")
+    parser.add_argument("--out", required=True, help="box stage file to write (e.g. detector/models/box.pt)")
+    parser.add_argument("--epochs", type=int, default=BoxTrainConfig.epochs)
+    parser.add_argument("--batch-size", type=int, default=BoxTrainConfig.batch_size)
+    parser.add_argument("--lr", type=float, default=BoxTrainConfig.lr)
+    parser.add_argument("--points", type=int, default=BoxNetConfig.points, help="points drawn per frustum")
+    parser.add_argument("--width", type=int, default=BoxNetConfig.width, help="layer width multiplier")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--limit", type=int, help="only the first N training objects")
+    parser.add_argument(
+        "--init", metavar="BOX.pt", help="start from this box stage's weights (fine-tuning; same layout)"
+    )
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's choice)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run_train_box(args: argparse.Namespace) -> int:
+    """Train the box stage (`detector.box_train`) on the objects of the stores and save it; the training
+    state is kept in OUT.resume after each epoch, so the same command after a kill goes on."""
+    import numpy as np
+
+    from detector.box_stage import BoxStage, load_box_stage, save_box_stage
+    from detector.box_train import BoxData, BoxNetConfig, BoxTrainConfig, train_box_stage
+    from frustum.store import open_store
+
+    stores = [open_store(p) for p in args.store]
+    names = stores[0].class_names
+    for path, st in zip(args.store[1:], stores[1:]):
+        if st.class_names != names:
+            raise ValueError(f"{path}: classes {list(st.class_names)} differ from {args.store[0]}'s")
+    train = BoxData.from_stores(stores, limit=args.limit)
+    val = BoxData.from_stores([open_store(args.val)]) if args.val else None
+    bg = stores[0].background
+    classes = tuple(n for i, n in enumerate(names) if i != bg)
+    if bg is not None:  # the stage's one-hot: the object classes only
+        keep = [i for i, n in enumerate(names) if n in classes]
+        remap = np.full(len(names), -1)
+        remap[keep] = np.arange(len(keep))
+        train.labels = remap[train.labels]
+        if val is not None:
+            val.labels = remap[val.labels]
+    net_cfg = BoxNetConfig(num_classes=len(classes), points=args.points, width=args.width)
+    init = None
+    if args.init:
+        start = load_box_stage(args.init)
+        if start.class_names != classes or start.net.cfg != net_cfg:
+            raise ValueError(
+                f"--init {args.init}: classes {list(start.class_names)} and layout {start.net.cfg} differ "
+                f"from this training's {list(classes)}, {net_cfg}"
+            )
+        init = start.net
+    cfg = BoxTrainConfig(
+        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads
+    )
+    print(f"box stage: {len(train)} training objects, {0 if val is None else len(val)} validation objects")
+    out = Path(args.out)
+    net, history = train_box_stage(
+        train,
+        val,
+        net_cfg,
+        cfg,
+        resume_path=out.with_name(out.name + ".resume"),
+        init=init,
+        progress=not args.quiet,
+    )
+    meta = {
+        "history": history,
+        "stores": [str(p) for p in args.store],
+        "val_store": args.val,
+        "command": "frustal train-box " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
+    }
+    save_box_stage(out, BoxStage(net, classes, meta))
+    out.with_name(out.name + ".resume").unlink(missing_ok=True)
+    best = history["epochs"][history["best_epoch"] - 1]
+    msg = f"box stage trained on {len(train)} objects, best epoch {history['best_epoch']}"
+    if "val_centre_median_m" in best:
+        msg += (
+            f": validation centre median {best['val_centre_median_m']:.3f} m, heading median "
+            f"{best['val_heading_median_deg']:.1f} deg"
+        )
+    print(f"{msg}; wrote {out}")
+    return 0
+
+
 def configure_detect(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("data", help="KITTI-layout dataset root (or its training/testing folder)")
     parser.add_argument(
@@ -295,6 +386,28 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
         default=NMS_SPACE,
         help=f"where --nms-iou is measured: image boxes or 3D boxes' bird's-eye view (default {NMS_SPACE})",
     )
+    parser.add_argument(
+        "--box-stage",
+        default="box",
+        metavar="STAGE",
+        help="the box stage that fits each detection's 3D box to its frustum's points: a file "
+        "(frustal train-box), the name of a shipped one (default: box), or 'none' for the ConvNet's "
+        "(w, l, h, d) on the ray through the box centre (the paper's reading)",
+    )
+    parser.add_argument(
+        "--heading",
+        choices=HEADING_SOURCES,
+        default="network",
+        help="with a box stage, the yaw of each box: the ConvNet's heading output turned at the stage's "
+        "centre (network, default: the more accurate on a synthetic val split) or the stage's own (box)",
+    )
+    parser.add_argument(
+        "--fit-to-points",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="then fit each vehicle's box to its frustum's points (the labelling page's fit: yaw by L-shape "
+        "closeness, the visible edges on the points; frustum.boxfit; default on, --no-fit-to-points off)",
+    )
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's choice)")
     add_device_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no per-object table")
@@ -330,6 +443,9 @@ def run_detect(args: argparse.Namespace) -> int:
         nms_iou=args.nms_iou,
         nms_space=args.nms_space,
         mc_seed=args.mc_seed,
+        box_stage=None if args.box_stage == "none" else args.box_stage,
+        fit_to_points=args.fit_to_points,
+        heading_from=args.heading,
     )
     if detector.background is None and not is_gt and not args.quiet:
         print(
@@ -358,6 +474,9 @@ def run_detect(args: argparse.Namespace) -> int:
         proposals_spec=args.proposals,
         split=args.split,
         mc_samples=args.mc_samples,
+        box_stage=None if detector.box_stage is None else str(shipped_checkpoint(args.box_stage)),
+        fit_to_points=args.fit_to_points,
+        heading=args.heading,
     )
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     if result.objects:
@@ -379,19 +498,21 @@ def _print_summary(s: dict[str, Any], objects: list[dict[str, Any]], quiet: bool
     if not quiet:
         print(
             f"\n{'frame':<8}{'type':<15}{'gt class':<14}{'predicted':<14}{'prob':>6}{'d_gt':>8}"
-            f"{'d_pred':>8}{'err %':>7}{'points':>8}"
+            f"{'d_pred':>8}{'err %':>7}{'points':>8}{'centre m':>9}{'size %':>7}{'yaw deg':>8}"
         )
         for o in objects:
             print(
                 f"{o['frame']:<8}{o['kitti_type']:<15}{o['gt_class']:<14}{o['pred_class']:<14}"
                 f"{o['prob']:>6.2f}{o['d_gt']:>8.2f}{o['d_pred']:>8.2f}{100 * o['rel_d_error']:>7.1f}"
-                f"{o['n_points']:>8d}"
+                f"{o['n_points']:>8d}{o['centre_error_m']:>9.2f}{100 * o['size_error']:>7.1f}"
+                f"{o['heading_error_deg']:>8.1f}"
             )
     m = s["matched_objects"]
     print(
         f"\nmatched objects {m['n']}: class accuracy {m['class_accuracy']:.3f}, median |d err|/d "
         f"{m['median_rel_d_error']:.3f}; with >= 20 points: {m['n_with_20_points']}, within 15 %: "
-        f"{m['within_15pct_with_20_points']:.3f}"
+        f"{m['within_15pct_with_20_points']:.3f}; median centre error {m['median_centre_error_m']:.2f} m "
+        f"({100 * m['centre_within_0.3m']:.0f} % within 0.3 m)"
     )
 
 

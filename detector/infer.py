@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from detector.box_stage import BoxStage, Frustums, predict_box3d
 from detector.device import inference_batch, model_on, resolve_device, rng_devices
 from detector.model import FrustumNet, decode_heading
 
@@ -192,21 +193,38 @@ def predict_members(
     mc_samples: int = 0,
     seed: int = 0,
     device: str | torch.device | None = None,
+    box_stage: BoxStage | None = None,
+    frustums: Frustums | None = None,
+    class_names: Sequence[str] | None = None,
 ) -> dict[str, np.ndarray]:
     """`predict` of an ensemble (`detect`'s): ``probs`` (N, C) and ``boxes`` (N, 4) are the members'
     means (a deep ensemble's prediction); with `mc_samples` = T, ``mc_probs`` (N, C, E*T) and
     ``mc_boxes`` (N, 4, E*T) hold every member's T dropout passes (member e's masks seeded by `seed` + e);
-    ``alpha`` (when every member has a heading) the members' circular mean. One member = `predict` itself."""
+    ``alpha`` (when every member has a heading) the members' circular mean. One member = `predict` itself.
+
+    With a `box_stage` (`detector.box_stage`) and the samples' `frustums`, the 3D box of each sample's
+    predicted class (the argmax of ``probs``, named by `class_names`) comes from the stage: ``box3d``
+    (N, 7) (`detector.box_stage.BOX_COLUMNS`, rectified camera frame; NaN where the class has no box) and,
+    with T > 0, ``mc_box3d`` (N, 7, T) its dropout samples."""
     outs = [
         predict(m, maps, mc_samples=mc_samples, seed=seed + e, device=device) for e, m in enumerate(models)
     ]
     if len(outs) == 1:
-        return outs[0]
-    res = {k: np.mean([o[k] for o in outs], axis=0) for k in ("probs", "boxes")}
-    if all("alpha" in o for o in outs):
-        a = np.stack([o["alpha"] for o in outs])
-        res["alpha"] = np.arctan2(np.sin(a).mean(0), np.cos(a).mean(0)).astype(np.float32)
-    if mc_samples > 0:
-        for k in ("mc_probs", "mc_boxes"):
-            res[k] = np.concatenate([o[k] for o in outs], axis=2)
+        res = dict(outs[0])
+    else:
+        res = {k: np.mean([o[k] for o in outs], axis=0) for k in ("probs", "boxes")}
+        if all("alpha" in o for o in outs):
+            a = np.stack([o["alpha"] for o in outs])
+            res["alpha"] = np.arctan2(np.sin(a).mean(0), np.cos(a).mean(0)).astype(np.float32)
+        if mc_samples > 0:
+            for k in ("mc_probs", "mc_boxes"):
+                res[k] = np.concatenate([o[k] for o in outs], axis=2)
+    if box_stage is not None:
+        if frustums is None or class_names is None:
+            raise ValueError("predict_members: a box stage needs the samples' frustums and class names")
+        res.update(
+            predict_box3d(
+                box_stage, frustums, class_names, res["probs"].argmax(1), mc_samples=mc_samples, seed=seed
+            )
+        )
     return res

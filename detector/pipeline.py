@@ -24,8 +24,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from core.resources import package_file
+from kitti.boxes3d import ray_points_at_distance
 
 if TYPE_CHECKING:
+    from detector.box_stage import BoxStage
     from detector.model import FrustumNet
     from frustum.config import FrustumConfig
     from kitti import Boxes2D, Calibration, Frame, KittiDataset, Labels
@@ -39,12 +41,18 @@ DEFAULT_ENSEMBLE = (DEFAULT_CHECKPOINT, *(_MODELS / f"default_seed{s}.pt" for s 
 """The first setting's shipped ensemble: `DEFAULT_CHECKPOINT` and four more seeds of the same recipe."""
 DEFAULT_PRETRAINED_CHECKPOINT = _MODELS / "default_pretrained.pt"
 """The second setting's network (image-detector proposals; Small Vehicle, Human and Background)."""
+DEFAULT_BOX_STAGE = _MODELS / "box.pt"
+"""The shipped box stage (`detector.box_stage`): the 3D box from the frustum's points, for every shipped
+network (its classes are the paper's; a KITTI type maps through its paper class)."""
 
 # what every member of an ensemble must share (the maps it reads, the classes and units it writes)
 _MEMBER_KEYS = ("class_names", "background", "normalisers", "frustum")
 
 MATCH_IOU = 0.5
 """A proposal is matched to the labelled box it overlaps most when their 2D IoU reaches this."""
+
+HEADING_SOURCES: tuple[str, ...] = ("box", "network")
+"""Where a box stage's detection takes its yaw from (`Detector.heading_from`)."""
 
 NMS_SPACES: tuple[str, ...] = ("bev", "image")
 NMS_IOU = 0.5
@@ -107,28 +115,9 @@ def load_members(paths: Sequence[Path]) -> tuple[list[FrustumNet], dict[str, Any
 # ---------------------------------------------------------------------------------------------- geometry
 
 
-def ray_points_velo(calib: Any, uv: np.ndarray, distance: np.ndarray) -> np.ndarray:
-    """Points at Euclidean `distance` (K,) metres from the velodyne origin on the camera rays through the
-    pixels `uv` (K,2) of image_2, in front of the camera -> (K,3) rectified-camera coordinates.
-
-    The back-projection X(z) = image_to_rect(uv, z) is affine in the rectified depth z, hence so is its
-    velodyne image V(z) = a + b z; |a + b z| = d is solved for the larger root (clamped to z >= 0.1 m when
-    d is shorter than the ray's closest approach to the LiDAR).
-    """
-    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    d = np.asarray(distance, dtype=np.float64).reshape(-1)
-    if len(uv) == 0:
-        return np.zeros((0, 3))
-    v1 = calib.image_to_velo(uv, np.ones(len(uv)))
-    v2 = calib.image_to_velo(uv, np.full(len(uv), 2.0))
-    b = v2 - v1
-    a = v1 - b
-    bb = (b * b).sum(1)
-    ab = (a * b).sum(1)
-    aa = (a * a).sum(1)
-    disc = np.clip(ab * ab - bb * (aa - d * d), 0.0, None)
-    z = np.clip((-ab + np.sqrt(disc)) / bb, 0.1, None)
-    return calib.image_to_rect(uv, z)
+ray_points_velo = ray_points_at_distance
+"""`kitti.boxes3d.ray_points_at_distance` (the ray's point at a distance from the velodyne origin), by the
+name its callers know."""
 
 
 NO_ORIENTATION = -10.0
@@ -208,7 +197,9 @@ class FrameDetections:
     float64: the checkpoint's normalisers of t (metres). With MC-dropout, mc_probs (K,C,S) and mc_boxes
     (K,4,S) (normalised t) hold the stochastic passes. alpha, rotation_y (K,) float64 radians: the
     network's observation angle and the yaw it implies at `location` (`rotation_from_alpha`); -10 (KITTI's
-    "no orientation") for a network without heading.
+    "no orientation") for a network without heading. With a box stage, the rows it gave a box take
+    wlhd, location, alpha and rotation_y from that box, and mc_box3d (K,7,S) holds its MC-dropout samples
+    (`detector.box_stage.BOX_COLUMNS`).
     """
 
     frame_id: str
@@ -228,6 +219,7 @@ class FrameDetections:
     mc_boxes: np.ndarray | None = None
     alpha: np.ndarray | None = None
     rotation_y: np.ndarray | None = None
+    mc_box3d: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.written)
@@ -248,7 +240,12 @@ class Detector:
     proposals whose frustum holds no LiDAR point; mc_samples: T MC-dropout passes per member (0: none);
     mc_seed: the seed of their dropout masks (`detector.infer.predict_members`; the same seed, frame and
     proposals give the same samples); nms_iou, nms_space: the merge of duplicate detections after the
-    network (`suppress_duplicates`; 0 off).
+    network (`suppress_duplicates`; 0 off); box_stage: a `detector.box_stage.BoxStage` that gives each
+    detection's 3D box from its frustum's points (None: the ConvNet's (w, l, h, d) on the ray through the
+    box centre, the paper's reading); fit_to_points: then fit each box to its frustum's points
+    (`frustum.boxfit`, the labelling page's "fit to points"); heading_from: with a box stage, whose yaw the
+    box takes: ``"box"`` (the stage's own) or ``"network"`` (the ConvNet's heading output, alpha, turned
+    into rotation_y at the stage's centroid; the stage's where the network has no heading).
     """
 
     models: list[FrustumNet]
@@ -260,6 +257,9 @@ class Detector:
     nms_iou: float = NMS_IOU
     nms_space: str = NMS_SPACE
     mc_seed: int = 0
+    box_stage: BoxStage | None = None
+    fit_to_points: bool = False
+    heading_from: str = "box"
 
     @classmethod
     def from_checkpoints(
@@ -271,9 +271,13 @@ class Detector:
         nms_iou: float = NMS_IOU,
         nms_space: str = NMS_SPACE,
         mc_seed: int = 0,
+        box_stage: str | Path | None = None,
+        fit_to_points: bool = False,
+        heading_from: str = "box",
     ) -> Detector:
-        """Load the checkpoint(s) `paths` (several = an ensemble); the frustum configuration is the
-        checkpoint's. ValueError when the members disagree or the frustum size is not the network's."""
+        """Load the checkpoint(s) `paths` (several = an ensemble) and the box stage file `box_stage` (None:
+        none); the frustum configuration is the checkpoint's. ValueError when the members disagree or the
+        frustum size is not the network's."""
         from core.config import from_dict
         from frustum.config import FrustumConfig
 
@@ -283,6 +287,8 @@ class Detector:
             raise ValueError(
                 f"NMS: IoU must be in [0, 1) and space one of {NMS_SPACES}, got {nms_iou}, {nms_space!r}"
             )
+        if heading_from not in HEADING_SOURCES:
+            raise ValueError(f"heading from {heading_from!r}: expected one of {', '.join(HEADING_SOURCES)}")
         paths = [Path(p) for p in paths]
         models, meta = load_members(paths)
         fr = meta.get("frustum") or {}
@@ -302,6 +308,9 @@ class Detector:
             mc_seed=mc_seed,
             nms_iou=nms_iou,
             nms_space=nms_space,
+            box_stage=None if box_stage is None else _load_stage(box_stage),
+            fit_to_points=fit_to_points,
+            heading_from=heading_from,
         )
 
     @property
@@ -324,7 +333,8 @@ class Detector:
         from frustum.extract import extract_frame
 
         boxes = self.source.propose(frame) if proposals is None else proposals  # type: ignore[union-attr]
-        maps, info = extract_frame(frame, boxes, self.frustum)
+        need_points = self.box_stage is not None or self.fit_to_points
+        maps, info = extract_frame(frame, boxes, self.frustum, keep_points=need_points)
         k = len(boxes)
         written = ~np.asarray(info["zero_size"], dtype=bool) if k else np.zeros(0, bool)
         if not self.keep_empty and k:
@@ -333,11 +343,24 @@ class Detector:
         scale = self.scale
         if k == 0:
             return _no_detections(frame.id, boxes, written, self.class_names, self.background, scale)
-        res = predict_members(self.models, maps, mc_samples=self.mc_samples, seed=self.mc_seed)
+        xyxy = np.stack([info["x1"], info["y1"], info["x2"], info["y2"]], axis=1).astype(np.float64)
+        frustums = None
+        if self.box_stage is not None:
+            from detector.box_stage import Frustums
+
+            frustums = Frustums.from_frame(frame.calib, xyxy, info["points"], info["point_offsets"])
+        res = predict_members(
+            self.models,
+            maps,
+            mc_samples=self.mc_samples,
+            seed=self.mc_seed,
+            box_stage=self.box_stage,
+            frustums=frustums,
+            class_names=self.class_names,
+        )
         probs, t = res["probs"], res["boxes"].astype(np.float64)
         cls = probs.argmax(1)
         wlhd = np.clip(t, 0.0, None) * scale  # metres; a negative size or distance is meaningless
-        xyxy = np.stack([info["x1"], info["y1"], info["x2"], info["y2"]], axis=1).astype(np.float64)
         centre = (xyxy[:, :2] + xyxy[:, 2:]) / 2
         loc = ray_points_velo(frame.calib, centre, wlhd[:, 3])
         loc[:, 1] += wlhd[:, 2] / 2  # centroid -> bottom centre (rect y points down)
@@ -346,7 +369,20 @@ class Detector:
         score = probs[np.arange(k), cls].astype(np.float64) * boxes.scores.astype(np.float64)
         alpha = res["alpha"].astype(np.float64) if "alpha" in res else np.full(k, NO_ORIENTATION)
         ry = rotation_from_alpha(alpha, loc) if "alpha" in res else np.full(k, NO_ORIENTATION)
+        box3d = res.get("box3d")
+        if box3d is not None:
+            # the box stage's box where it gave one; the ConvNet's reading elsewhere
+            net_alpha = res.get("alpha") if self.heading_from == "network" else None
+            wlhd, loc, alpha, ry = _with_box_stage(box3d, frame.calib, wlhd, loc, alpha, ry, net_alpha)
         idx = np.flatnonzero(written)
+        if self.fit_to_points and len(idx):
+            from frustum.boxfit import FIT_TYPES
+            from kitti.classes import RESULT_TYPE_OF
+
+            names = self.class_names
+            vehicle = np.array([RESULT_TYPE_OF.get(names[c], names[c]) in FIT_TYPES for c in cls[idx]])
+            if vehicle.any():
+                wlhd, loc, alpha, ry = _fit_rows(frame.calib, info, idx[vehicle], wlhd, loc, alpha, ry)
         keep = suppress_duplicates(
             score[idx], xyxy[idx], wlhd[idx][:, [2, 0, 1]], loc[idx], ry[idx], self.nms_iou, self.nms_space
         )
@@ -369,7 +405,82 @@ class Detector:
             mc_boxes=res.get("mc_boxes"),
             alpha=alpha,
             rotation_y=ry,
+            mc_box3d=res.get("mc_box3d"),
         )
+
+
+def _load_stage(spec: str | Path) -> BoxStage:
+    from detector.box_stage import load_box_stage
+
+    return load_box_stage(shipped_checkpoint(spec))
+
+
+def _with_box_stage(
+    box3d: np.ndarray,
+    calib: Calibration,
+    wlhd: np.ndarray,
+    loc: np.ndarray,
+    alpha: np.ndarray,
+    ry: np.ndarray,
+    net_alpha: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(wlhd, bottom-centre location, alpha, rotation_y) with the rows of the box stage's boxes (K,7)
+    (`detector.box_stage.BOX_COLUMNS`) put in where they are finite; `net_alpha` (K,): the network's
+    observation angles, which then give the yaw at the stage's centroid instead of the stage's own."""
+    from kitti.boxes3d import Boxes3D, wrap_angle
+
+    ok = np.isfinite(box3d).all(axis=1)
+    if not ok.any():
+        return wlhd, loc, alpha, ry
+    wlhd, loc, alpha, ry = wlhd.copy(), loc.copy(), alpha.copy(), ry.copy()
+    yaw = box3d[ok, 6]
+    if net_alpha is not None:
+        c = box3d[ok, :3]
+        yaw = wrap_angle(np.asarray(net_alpha, dtype=np.float64)[ok] + np.arctan2(c[:, 0], c[:, 2]))
+    b = Boxes3D.from_centers(box3d[ok, :3], box3d[ok, 3:6], yaw)
+    wlhd[ok] = b.wlhd(calib)
+    loc[ok] = b.location
+    alpha[ok] = b.alpha()
+    ry[ok] = b.rotation_y
+    return wlhd, loc, alpha, ry
+
+
+def _fit_rows(
+    calib: Calibration,
+    info: dict[str, np.ndarray],
+    idx: np.ndarray,
+    wlhd: np.ndarray,
+    loc: np.ndarray,
+    alpha: np.ndarray,
+    ry: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(wlhd, location, alpha, rotation_y) with the rows `idx` fitted to their frustums' points
+    (`frustum.boxfit.fit_boxes`); a row without a heading (-10) is fitted from yaw 0 with a search over
+    +-90 degrees."""
+    import dataclasses
+
+    from frustum.boxfit import FitConfig, fit_boxes
+    from kitti.boxes3d import Boxes3D
+
+    wlhd, loc, alpha, ry = wlhd.copy(), loc.copy(), alpha.copy(), ry.copy()
+    pts, off = info["points"], info["point_offsets"]
+    no_heading = ry[idx] == NO_ORIENTATION
+    cfg = FitConfig()
+    for rows, c in (
+        (idx[~no_heading], cfg),
+        (idx[no_heading], dataclasses.replace(cfg, yaw_range=np.pi / 2)),
+    ):
+        if not len(rows):
+            continue
+        start = np.where(ry[rows] == NO_ORIENTATION, 0.0, ry[rows])
+        boxes = Boxes3D(loc[rows], wlhd[rows][:, [2, 0, 1]], start)
+        clouds = [calib.velo_to_rect(pts[off[i] : off[i + 1]]) for i in rows]
+        fitted = fit_boxes(clouds, boxes, c)
+        loc[rows] = fitted.location
+        ry[rows] = fitted.rotation_y
+        wlhd[rows, 3] = fitted.distance(calib)
+        alpha[rows] = fitted.alpha()
+    return wlhd, loc, alpha, ry
 
 
 def _no_detections(
@@ -425,6 +536,12 @@ def mc_records(dets: FrameDetections) -> list[dict[str, Any]]:
     ent = entropy(dets.mc_probs.mean(axis=2), axis=1)  # of the mean prediction
     mi = mutual_information(dets.mc_probs)
     d_std = dets.mc_boxes[:, 3, :].std(axis=1) * dets.scale[3]  # type: ignore[index]  # set with mc_probs
+    spread = None
+    if dets.mc_box3d is not None:
+        from detector.box_stage import box_spread
+
+        with np.errstate(invalid="ignore", divide="ignore"):
+            spread = box_spread(dets.mc_box3d)
     rows = []
     for line, k in enumerate(dets.written_index):
         rows.append(
@@ -440,6 +557,8 @@ def mc_records(dets: FrameDetections) -> list[dict[str, Any]]:
                 "distance_std_m": float(d_std[k]),
             }
         )
+        if spread is not None and np.isfinite(spread["centre_std_m"][k]):
+            rows[-1].update({name: float(v[k]) for name, v in spread.items()})
     return rows
 
 
@@ -467,6 +586,7 @@ def match_objects(dets: FrameDetections, labels: Labels, calib: Calibration) -> 
         expected = gt_cls if gt_cls in class_names or background is None else class_names[background]
         pred = class_names[dets.label[k]]
         d_pred = dets.wlhd[k, 3]
+        box_errors = _box_errors(dets, k, labels, j)
         objects.append(
             {
                 "frame": dets.frame_id,
@@ -482,9 +602,29 @@ def match_objects(dets: FrameDetections, labels: Labels, calib: Calibration) -> 
                 "rel_d_error": float(abs(d_pred - d_gt[j]) / d_gt[j]),
                 "n_points": int(dets.n_points[k]),
                 "iou": float(iou[k, j]),
+                **box_errors,
             }
         )
     return objects
+
+
+def _box_errors(dets: FrameDetections, k: int, labels: Labels, j: int) -> dict[str, float]:
+    """The 3D box of detection k against labelled object j: ``centre_error_m`` (centroid distance, metres),
+    ``size_error`` (the largest |h, w, l error| / true size) and ``heading_error_deg`` (|rotation_y error|
+    in [0, 180] degrees; NaN without a heading)."""
+    from kitti.boxes3d import Boxes3D
+    from kitti.labels import angle_error
+
+    hwl = dets.wlhd[k, [2, 0, 1]]
+    pred = Boxes3D(dets.location[k], hwl, [0.0 if dets.rotation_y is None else dets.rotation_y[k]])
+    true = Boxes3D(labels.location[j], labels.hwl[j], [labels.rotation_y[j]])
+    has_heading = dets.rotation_y is not None and dets.rotation_y[k] != NO_ORIENTATION
+    heading = np.degrees(angle_error(pred.rotation_y, true.rotation_y))[0] if has_heading else math.nan
+    return {
+        "centre_error_m": float(np.linalg.norm(pred.centers[0] - true.centers[0])),
+        "size_error": float(np.max(np.abs(hwl - true.hwl[0]) / true.hwl[0])),
+        "heading_error_deg": float(heading),
+    }
 
 
 def write_frame(out_dir: Path, dets: FrameDetections, mc_samples: int = 0) -> None:
@@ -553,8 +693,13 @@ def summarise(result: SplitResult, **record: Any) -> dict[str, Any]:
         rel = np.array([o["rel_d_error"] for o in objects])
         pts = np.array([o["n_points"] for o in objects])
         many = pts >= 20
+        centre = np.array([o["centre_error_m"] for o in objects])
+        heading = np.array([o["heading_error_deg"] for o in objects])
         s["matched_objects"] = {
             "n": len(objects),
+            "median_centre_error_m": float(np.median(centre)),
+            "centre_within_0.3m": float(np.mean(centre <= 0.3)),
+            "median_heading_error_deg": float(np.nanmedian(heading)) if np.isfinite(heading).any() else None,
             "class_accuracy": float(np.mean([o["correct"] for o in objects])),
             "median_rel_d_error": float(np.median(rel)),
             "n_with_20_points": int(many.sum()),

@@ -9,13 +9,14 @@ object's visible surface, as a person would:
    ground (more than `ground_clearance` above the box's bottom) and below its top;
 2. the yaw: the one within `yaw_range` of the first box's that lays the points closest to two
    perpendicular edges of their bounding rectangle (the closeness criterion of L-shape fitting, Zhang et
-   al. 2017), searched in `yaw_step` steps (and the same yaw turned by 90 degrees, the length and width
-   swapped back so the box keeps its own size);
+   al. 2017), searched in `yaw_step` steps and refined in `yaw_refine` steps around the best;
 3. the centre: along each box axis, the edge the sensor sees (the one nearer the camera) is put on the
    points' extreme on that side, and the box's size reaches back from it; where the points spread wider
    than the box, the box is centred on them.
 
-With fewer than `min_points` object points the first box is returned unchanged.
+With fewer than `min_points` object points the first box is returned unchanged. The fit assumes a box
+the sensor sees as an L (two perpendicular faces): `FIT_TYPES`, the vehicles; a pedestrian's or a
+cyclist's points give no such edges, and `detect --fit-to-points` leaves their boxes as they are.
 """
 
 from __future__ import annotations
@@ -26,19 +27,26 @@ import numpy as np
 
 from kitti.boxes3d import Boxes3D, rotate_y, wrap_angle
 
+FIT_TYPES: tuple[str, ...] = ("Car", "Van", "Truck", "Tram")
+"""KITTI types whose boxes the fit moves (vehicles: their visible faces form an L)."""
+
 
 @dataclass(frozen=True)
 class FitConfig:
     """margin (metres, bird's-eye view) around the first box within which points are the object's;
     ground_clearance (metres): points lower than this above the box's bottom are ground; yaw_range and
-    yaw_step (radians): the yaw search around the first box's; min_points: fewer object points leave the
-    box as it is; closeness_floor (metres): the distance below which a point counts as on an edge."""
+    yaw_step (radians): the yaw search around the first box's, then refined in yaw_refine steps within one
+    step of the best; min_points: fewer object points leave the box as it is; max_points: the yaw search
+    reads at most this many of them (evenly spaced); closeness_floor (metres): the distance below which a
+    point counts as on an edge."""
 
     margin: float = 0.6
     ground_clearance: float = 0.15
     yaw_range: float = np.radians(30.0)
-    yaw_step: float = np.radians(1.0)
+    yaw_step: float = np.radians(2.0)
+    yaw_refine: float = np.radians(0.25)
     min_points: int = 8
+    max_points: int = 400
     closeness_floor: float = 0.05
 
 
@@ -78,10 +86,11 @@ def fit_box(points_rect: np.ndarray, box: Boxes3D, cfg: FitConfig = FitConfig())
         return box
     h, w, l = box.hwl[0]
     ry0 = box.rotation_y[0]
+    xz = obj[:: max(1, len(obj) // cfg.max_points), [0, 2]]
     yaws = ry0 + np.arange(-cfg.yaw_range, cfg.yaw_range + 1e-9, cfg.yaw_step)
-    xz = obj[:, [0, 2]]
-    score = _closeness(xz, yaws, cfg.closeness_floor)
-    ry = float(yaws[int(np.argmax(score))])
+    best = float(yaws[int(np.argmax(_closeness(xz, yaws, cfg.closeness_floor)))])
+    fine = best + np.arange(-cfg.yaw_step, cfg.yaw_step + 1e-9, cfg.yaw_refine)
+    ry = float(fine[int(np.argmax(_closeness(xz, fine, cfg.closeness_floor)))])
     centre = box.centers[0].copy()
     local = rotate_y(obj - centre, -ry)
     cam = rotate_y(-centre[None, :], -ry)[0]  # the camera in the box's frame
@@ -112,4 +121,4 @@ def fit_boxes(points_rect: list[np.ndarray], boxes: Boxes3D, cfg: FitConfig = Fi
     )
 
 
-__all__ = ["FitConfig", "fit_box", "fit_boxes", "object_points"]
+__all__ = ["FIT_TYPES", "FitConfig", "fit_box", "fit_boxes", "object_points"]

@@ -110,6 +110,9 @@ def test_detect_gt_on_real_frames(kitti_sample, tiny_checkpoint, tmp_path, capsy
             str(out),
             "--mc-samples",
             "4",
+            "--box-stage",
+            "none",
+            "--no-fit-to-points",
         ]
     )
     assert rc == 0
@@ -155,6 +158,9 @@ def test_detect_location_on_ray(kitti_sample, tiny_checkpoint, tmp_path):
                 "--out",
                 str(out),
                 "--quiet",
+                "--box-stage",
+                "none",  # the paper's reading: the centre on the ray at the network's distance
+                "--no-fit-to-points",
             ]
         )
         == 0
@@ -431,3 +437,41 @@ def test_train_on_several_stores(tiny_stores, tmp_path):
     mj.write_text(_json.dumps(doc))
     with pytest.raises(ValueError, match=r"odd: normalisers"):
         concat_stores([open_store(s["train"]), open_store(odd)])
+
+
+def test_detect_with_a_box_stage_writes_its_boxes(kitti_sample, tiny_checkpoint, tmp_path):
+    """With a box stage, each box takes the stage's centre, size and yaw, the fit to points (on by
+    default) moves the vehicles' boxes (the shipped network calls the sample's cars Small Vehicles), and
+    the MC records carry the box spread; the summary names the stage."""
+    import torch
+
+    from detector.box_stage import BoxStage, save_box_stage
+    from detector.boxnet import BoxNet, BoxNetConfig
+
+    torch.manual_seed(0)
+    stage = tmp_path / "box.pt"
+    classes = ("Small Vehicle", "Human", "Truck", "Tram", "Misc")
+    save_box_stage(stage, BoxStage(BoxNet(BoxNetConfig(num_classes=5, points=32)).eval(), classes))
+    outs = {}
+    runs = (
+        ("stage", ["--no-fit-to-points"]),
+        ("fit", []),
+        ("none", ["--box-stage", "none", "--no-fit-to-points"]),
+    )
+    for name, extra in runs:
+        out = tmp_path / name
+        box = [] if name == "none" else ["--box-stage", str(stage)]
+        rc = main(
+            ["detect", str(kitti_sample), "--proposals", "gt", "--checkpoint", "default",
+             "--out", str(out), "--mc-samples", "3", "--quiet", *box, *extra]
+        )  # fmt: skip
+        assert rc == 0
+        outs[name] = _read_all(out)[1]
+    for lab in outs["stage"]:
+        assert (lab.rotation_y != -10).all() and (lab.hwl > 0).all()
+    moved = [not np.allclose(a.location, b.location) for a, b in zip(outs["stage"], outs["fit"]) if len(a)]
+    assert any(moved)
+    summary = json.loads((tmp_path / "stage" / "summary.json").read_text())
+    assert summary["box_stage"].endswith("box.pt")
+    rec = json.loads((tmp_path / "stage" / "000003.json").read_text())["detections"]
+    assert all(r["centre_std_m"] >= 0 for r in rec)
