@@ -112,6 +112,18 @@ def background_line(box2d: np.ndarray) -> str:
     return f"{BACKGROUND} -1 -1 -10 {x1:.2f} {y1:.2f} {x2:.2f} {y2:.2f} -1 -1 -1 -1000 -1000 -1000 -10"
 
 
+def _shipped_box_stage() -> Any:
+    """The shipped box stage (`detector.pipeline.DEFAULT_BOX_STAGE`) for the prefill, None where it is not
+    installed."""
+    from detector.pipeline import DEFAULT_BOX_STAGE
+
+    if not DEFAULT_BOX_STAGE.is_file():
+        return None
+    from detector.box_stage import load_box_stage
+
+    return load_box_stage(DEFAULT_BOX_STAGE)
+
+
 def desk_dir(run_dir: str | Path, run_name: str) -> Path:
     """Where the answers of one ledger are kept: ``RUN/labelling/<strategy>__r<r>/``."""
     return Path(run_dir) / "labelling" / run_name
@@ -152,6 +164,7 @@ class LabelDesk:
         self._undone: dict[int, dict[str, Any]] = {}
         self._prefill: dict[int, dict[str, Any]] = {}
         self._pending: PendingBatch | None = None
+        self._stage: Any = _shipped_box_stage()
         self.step: int | None = None
         self.batch = np.zeros(0, np.int64)
         self.scores: np.ndarray | None = None
@@ -343,11 +356,22 @@ class LabelDesk:
         centre = self._ray(s, calib, np.array([d, d + 1.0]))
         ray = centre[1] - centre[0]
         ptype = RESULT_TYPE_OF.get(pf["object_class"], KITTI_TYPES[0])
+        box = VeloBox(*map(float, centre[0]), *map(float, wlhd[:3]), 0.0)
+        staged = None
+        if self._stage is not None and pf["class"] != self.background_name:
+            from active.labelling.boxes import stage_prefill
+
+            # the box stage's box from the frustum's points: the page's box is the first thing a person
+            # corrects, so the better it is the fewer seconds a label costs
+            staged = stage_prefill(self._stage, self.points(s), self._box2d(s), pf["object_class"], calib)
+        if staged is not None:
+            box = VeloBox(*map(float, staged[0]), *map(float, staged[1]), float(staged[2]))
         prefill = {
             "type": BACKGROUND if pf["class"] == self.background_name else ptype,
             "class": pf["class"],
             "prob": pf["prob"],
-            "box": VeloBox(*map(float, centre[0]), *map(float, wlhd[:3]), 0.0).as_dict(),
+            "box": box.as_dict(),
+            "box_source": "box stage" if staged is not None else "network",
         }
         answers = self.answers()
         saved = answers.get(s) or self._undone.get(s)
@@ -445,6 +469,19 @@ class LabelDesk:
         self._answers[s] = record
         self._undone.pop(s, None)
         return record
+
+    def fit(self, sample: Any, box: Any) -> dict[str, float]:
+        """The page's box (`VeloBox` keys) fitted to the sample's frustum points (`frustum.boxfit`: its size
+        kept, the yaw within 30 degrees, the visible edges on the points) -> the fitted box's keys."""
+        from active.labelling.boxes import fit_to_points
+
+        s = self.check_sample(sample)
+        b = VeloBox.from_dict(box)
+        calib = self.calib(str(self.pool.table[s]["frame_id"]))
+        c, wlh, yaw = fit_to_points(
+            np.array([b.x, b.y, b.z]), np.array([b.w, b.l, b.h]), b.yaw, self.points(s), calib
+        )
+        return VeloBox(*map(float, c), *map(float, wlh), float(yaw)).as_dict()
 
     def undo(self) -> int | None:
         """Take back the batch's latest answer (its file removed); returns its sample, or None if none.

@@ -359,6 +359,21 @@ def create_app(
         out["state"] = worker.state()
         return JSONResponse(out)
 
+    async def fit(request: Request) -> Response:
+        if (b := busy()) is not None:
+            return b
+        try:
+            body = parse_json(await read_body(request, max_body))
+        except Refused as e:
+            return bad(str(e), e.status)
+        if not isinstance(body, dict):
+            return bad("the fit request must be a JSON object")
+        try:
+            box = await worker.call(lambda d: d.fit(body.get("sample"), body.get("box")))
+        except ValueError as e:
+            return bad(str(e))
+        return JSONResponse({"box": box})
+
     async def undo(request: Request) -> Response:
         if (b := busy()) is not None:
             return b
@@ -378,6 +393,7 @@ def create_app(
         Route("/api/crop", crop),
         Route("/api/answer", answer, methods=["POST"]),
         Route("/api/undo", undo, methods=["POST"]),
+        Route("/api/fit", fit, methods=["POST"]),
     ]
 
     async def not_found(request: Request, exc: Exception) -> Response:

@@ -498,3 +498,22 @@ def test_the_file_import_takes_the_same_checks(label_run):
             read_answers(binary, desk.batch, desk.pool, desk.class_names, 2, desk.dataset.root)
     finally:
         desk.run.close()
+
+
+def test_the_box_stage_prefills_and_the_fit_route_fits(client, label_run):
+    """The prefill comes from the shipped box stage (a yaw of its own, not the ray's 0) when it is
+    installed, and /api/fit answers a box of the same size moved onto the points; a malformed box is a 400."""
+    from detector.pipeline import DEFAULT_BOX_STAGE
+
+    state = client.get("/api/state", headers={"X-Frustal-Token": TOKEN}).json()
+    s = state["batch"][0]
+    item = client.get(f"/api/item?sample={s}", headers={"X-Frustal-Token": TOKEN}).json()
+    box = item["prefill"]["box"]
+    if DEFAULT_BOX_STAGE.is_file() and item["prefill"]["class"] != "Background":
+        assert item["prefill"]["box_source"] == "box stage"
+    r = client.post("/api/fit", json={"sample": s, "box": box}, headers={"X-Frustal-Token": TOKEN})
+    assert r.status_code == 200, r.text
+    fitted = r.json()["box"]
+    assert {k: fitted[k] for k in ("w", "l", "h")} == pytest.approx({k: box[k] for k in ("w", "l", "h")})
+    bad = client.post("/api/fit", json={"sample": s, "box": {"x": 1}}, headers={"X-Frustal-Token": TOKEN})
+    assert bad.status_code == 400 and "error" in bad.json()

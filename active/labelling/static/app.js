@@ -527,6 +527,7 @@ function key(ev) {
     z: () => undo(),
     u: () => undoAnswer(),
     0: () => edit((b) => Object.assign(b, S.item.prefill.box)),
+    g: () => fitBox(),
     Enter: () => submit(),
   };
   const lk = k.length === 1 ? k.toLowerCase() : k;
@@ -534,6 +535,16 @@ function key(ev) {
   if (/^[1-9]$/.test(k) && !ev.ctrlKey) {
     const t = choices()[Number(k) - 1];
     if (t) { pick(t); ev.preventDefault(); }
+  }
+}
+
+async function fitBox() {
+  const item = S.item;
+  try {
+    const r = await api("/api/fit", { sample: item.sample, box: S.box });
+    if (r && r.box && S.item === item) edit((b) => Object.assign(b, r.box));
+  } catch (e) {
+    message(e.message, false);
   }
 }
 
