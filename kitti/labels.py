@@ -192,9 +192,9 @@ def read_labels(path: str | Path) -> Labels:
         text = path.read_bytes().decode("utf-8")
     except OSError as e:
         raise KittiFormatError(path, f"cannot read label file ({e.strerror})") from None
-    rows: list[list[float]] = []
     except UnicodeDecodeError as e:
         raise KittiFormatError(path, f"label file is not text (byte {e.start}: {e.reason})") from None
+    rows: list[list[float]] = []
     types: list[str] = []
     dontcare: list[list[float]] = []
     n_fields_seen: set[int] = set()
