@@ -234,11 +234,10 @@ def test_the_running_server_refuses_raw_paths(label_run, tmp_path):
     proc, url = start_server(label_run, port, tmp_path / "server.log", "--max-body", "2048")
     token = url.split("token=")[1]
     try:
-        con = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
-        con.request("POST", "/api/answer", body=b" " * 2049, headers={"X-Frustal-Token": token})
-        r = con.getresponse()
-        assert r.status == 413 and "more than the 2048 bytes" in json.loads(r.read())["error"]
-        con.close()
+        head = (f"POST /api/answer HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nX-Frustal-Token: {token}\r\n"
+                "Content-Length: 2049\r\n\r\n")  # fmt: skip
+        reply = raw_reply(port, head.encode() + b" " * 100)
+        assert reply.startswith("HTTP/1.1 413") and "more than the 2048 bytes" in reply, reply[:300]
         for path in ["/static/../desk.py", "/static/../../../../../../etc/passwd", "//etc/passwd",
                      "/static/%2e%2e/desk.py", "/static/..\\desk.py", "/api/../static/app.js"]:  # fmt: skip
             con = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
@@ -435,6 +434,31 @@ def test_answers_outside_their_frustum_are_refused_by_rule(client, label_run):
     assert not list((label_run / "labelling").rglob("*.json"))
 
 
+def raw_reply(port: int, request: bytes) -> str:
+    """The whole reply to ``request`` sent as is: read until its body is complete or the server closes
+    (a refusal of an unread body may end the connection with a reset right after the reply)."""
+    import socket
+    import time
+
+    data = b""
+    deadline = time.time() + 30
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
+        sock.sendall(request)
+        while time.time() < deadline:
+            try:
+                chunk = sock.recv(65536)
+            except ConnectionResetError:
+                break
+            if not chunk:
+                break
+            data += chunk
+            head, sep, body = data.partition(b"\r\n\r\n")
+            fields = dict(line.partition(b":")[::2] for line in head.lower().split(b"\r\n")[1:])
+            if sep and len(body) >= int(fields.get(b"content-length", b"0").strip() or 0):
+                break
+    return data.decode(errors="replace")
+
+
 def test_a_body_shorter_than_its_length_is_no_server_error(label_run, tmp_path):
     """uvicorn itself: a client that sends less than its Content-Length and goes away, or announces 50 MB."""
     import socket
@@ -451,9 +475,7 @@ def test_a_body_shorter_than_its_length_is_no_server_error(label_run, tmp_path):
             sock.sendall(head.format(n=1000).encode() + b'{"step": 0')
             sock.shutdown(socket.SHUT_WR)
             sock.recv(4096)
-        with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
-            sock.sendall(head.format(n=50_000_000).encode() + b"[" * 1000)
-            reply = sock.recv(4096).decode(errors="replace")
+        reply = raw_reply(port, head.format(n=50_000_000).encode() + b"[" * 1000)
         assert reply.startswith("HTTP/1.1 413") and "more than the 1000000 bytes" in reply, reply[:300]
         with socket.create_connection(("127.0.0.1", port), timeout=30) as sock:
             sock.sendall(f"GET /api/state HTTP/1.1\r\nHost: evil.example:{port}\r\n"
