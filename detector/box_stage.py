@@ -179,8 +179,11 @@ def predict_box3d(
     net = stage.net
     dev = device or torch.device("cpu")
     was = net.training
-    net.eval()
-    net.to(dev)
+    if was:
+        net.eval()
+    on_cpu = dev.type == "cpu"
+    if not on_cpu:  # the stage is held on the CPU; moving it costs a walk over its modules
+        net.to(dev)
     try:
         with torch.random.fork_rng(enabled=mc_samples > 0):
             for b, a in enumerate(range(0, len(live), batch_size)):
@@ -201,8 +204,10 @@ def predict_box3d(
                     torch.manual_seed(_mask_seed(seed, b, t, mc_samples))
                     mc[idx, :, t] = _rect_rows(net, net(x, oh, mc=True), oh, angle)
     finally:
-        net.train(was)
-        net.to("cpu")
+        if was:
+            net.train(True)
+        if not on_cpu:
+            net.to("cpu")
     result = {"box3d": out}
     if mc is not None:
         result["mc_box3d"] = mc

@@ -659,6 +659,9 @@ def detect_split(
     per frame (`write_frame`) into `out_dir`."""
     from tqdm import tqdm
 
+    from frustum.pipeline import load_frame, source_needs_image
+
+    needs_image = detector.source is None or source_needs_image(detector.source)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -666,7 +669,8 @@ def detect_split(
     per_class = {c: 0 for c in detector.class_names}
     objects: list[dict[str, Any]] = []
     for fid in tqdm(ids, desc="detect", unit="frame", disable=not progress):
-        frame = dataset.frame(fid)
+        # a source that reads only labels (gt, file:) needs no decoded image, as in extraction
+        frame = load_frame(dataset, fid, needs_image)
         dets = detector.detect(frame)
         n_prop += len(dets)
         for c in dets.label[dets.written]:

@@ -41,10 +41,10 @@ def _init_worker(data: str, spec: str, cfg: ExtractConfig, role: str, keep_point
     _WORKER["cfg"] = cfg
     _WORKER["role"] = role
     _WORKER["keep_points"] = keep_points
-    _WORKER["needs_image"] = _needs_image(source)
+    _WORKER["needs_image"] = source_needs_image(source)
 
 
-def _needs_image(source: ProposalSource) -> bool:
+def source_needs_image(source: ProposalSource) -> bool:
     # Decoding a PNG costs more than projecting the cloud: skip it for sources that only read labels.
     explicit = getattr(source, "needs_image", None)
     if explicit is not None:
