@@ -187,8 +187,12 @@ def test_people_in_the_loop_round_trip(tmp_path, tiny_stores):
             ans = led.answers()
             s = int(rows[0]["sample"])
             assert ans[s][1] == pytest.approx(float(rows[0]["w"]))
-    # a label with nothing pending is an error
-    assert main(["active", "label", str(run), "--import", str(tmp_path / "answers1.csv")]) == 1
+    # the same answers again after their step committed (a rerun after a kill): said so, and nothing changes
+    with Ledger(ledger) as led:
+        before = (led.finished_steps(), led.labelled()[0].tolist(), led.answers())
+    assert main(["active", "label", str(run), "--import", str(tmp_path / "answers1.csv")]) == 0
+    with Ledger(ledger) as led:
+        assert (led.finished_steps(), led.labelled()[0].tolist(), led.answers()) == before
 
 
 def test_dispatch_errors(tmp_path):
