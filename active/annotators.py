@@ -55,9 +55,11 @@ class Answers:
     targets: np.ndarray
     sizes_m: np.ndarray
 
-    def as_rows(self) -> dict[int, tuple[float, ...]]:  # (class id, w, l, h, d)
+    def as_rows(self) -> dict[int, tuple[int, float, float, float, float]]:
+        """{sample: (class id, w, l, h, d)} (metres)."""
         return {
-            int(s): (int(lab), *map(float, sz)) for s, lab, sz in zip(self.samples, self.labels, self.sizes_m)
+            int(s): (int(lab), float(sz[0]), float(sz[1]), float(sz[2]), float(sz[3]))
+            for s, lab, sz in zip(self.samples, self.labels, self.sizes_m)
         }
 
 
@@ -375,7 +377,7 @@ def answer_from_kitti(
     pool: SampleStore,
     class_names: Sequence[str],
     background: str | int | None,
-    calib: Calibration,
+    calib: Calibration | None,
 ) -> Answers:
     """One person's answer for pool sample `sample`: a KITTI label line -> `Answers` of one row.
 

@@ -84,6 +84,7 @@ def _passes(
                 x = x.to(dev)
                 f = model.trunk(x) if cache_trunk or deterministic else None
                 if deterministic:
+                    assert f is not None  # the trunk ran: deterministic
                     logits, box = model.head(f, mc=False)
                     probs.append(torch.softmax(logits.float(), dim=1).cpu().numpy())
                     boxes.append(box.float().cpu().numpy())
@@ -94,7 +95,8 @@ def _passes(
                     ps, bs = [], []
                     for t in range(mc_samples):
                         torch.manual_seed(mask_seed(seed, b, t, mc_samples))
-                        logits, box = model.head(f if cache_trunk else model.trunk(x), mc=True)
+                        feats = f if cache_trunk and f is not None else model.trunk(x)
+                        logits, box = model.head(feats, mc=True)
                         ps.append(torch.softmax(logits.float(), dim=1))
                         bs.append(box.float())
                     mcp.append(torch.stack(ps, dim=2).cpu().numpy())

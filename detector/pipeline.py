@@ -562,7 +562,7 @@ def mc_records(dets: FrameDetections) -> list[dict[str, Any]]:
     return rows
 
 
-def match_objects(dets: FrameDetections, labels: Labels, calib: Calibration) -> list[dict[str, Any]]:
+def match_objects(dets: FrameDetections, labels: Labels | None, calib: Calibration) -> list[dict[str, Any]]:
     """Every proposal (written or not) matched to the labelled box it overlaps most (2D IoU >=
     `MATCH_IOU`): its classes and distance error, one dict per match. [] without labels."""
     from kitti.classes import KITTI_TYPES, PAPER_CLASSES
@@ -616,8 +616,9 @@ def _box_errors(dets: FrameDetections, k: int, labels: Labels, j: int) -> dict[s
     from kitti.labels import angle_error
 
     hwl = dets.wlhd[k, [2, 0, 1]]
-    pred = Boxes3D(dets.location[k], hwl, [0.0 if dets.rotation_y is None else dets.rotation_y[k]])
-    true = Boxes3D(labels.location[j], labels.hwl[j], [labels.rotation_y[j]])
+    yaw = 0.0 if dets.rotation_y is None else float(dets.rotation_y[k])
+    pred = Boxes3D(dets.location[k], hwl, np.array([yaw]))
+    true = Boxes3D(labels.location[j], labels.hwl[j], np.array([labels.rotation_y[j]]))
     has_heading = dets.rotation_y is not None and dets.rotation_y[k] != NO_ORIENTATION
     heading = np.degrees(angle_error(pred.rotation_y, true.rotation_y))[0] if has_heading else math.nan
     return {

@@ -135,6 +135,7 @@ def extract_store(
             for fs in results:
                 writer.append_maps(fs.maps)
                 if keep_points:
+                    assert fs.points is not None and fs.point_offsets is not None  # asked for
                     writer.append_points(fs.points, fs.point_offsets)
                 raws.append(fs.raw)
                 labels.append(fs.labels)
@@ -186,6 +187,7 @@ def extract_store(
 
         table = np.concatenate(tables) if tables else np.zeros(0, dtype=TABLE_DTYPE)
         lab = np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64)
-        geometry = np.concatenate(geoms) if geoms else empty_geometry(0)
+        parts = [g for g in geoms if g is not None]  # frame_samples gives every frame its geometry
+        geometry = np.concatenate(parts) if parts else empty_geometry(0)
         writer.close(normalise_targets(raw, norm), lab, table, meta, geometry=geometry)
     return meta
