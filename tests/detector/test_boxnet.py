@@ -181,3 +181,17 @@ def test_box_spread_of_known_samples():
     # a flip by pi is no spread at all for an overlap
     s[0, 6] = [0.0, math.pi]
     assert box_spread(s)["heading_std_rad"][0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_shipped_box_stage_loads_and_names_its_recipe():
+    """`detect`'s default box stage is shipped: it loads, boxes the paper's classes, and records the command
+    of detector/models/README.md with relative paths and its validation figures."""
+    from detector.pipeline import DEFAULT_BOX_STAGE
+
+    stage = load_box_stage(DEFAULT_BOX_STAGE)
+    assert stage.class_names == ("Small Vehicle", "Human", "Truck", "Tram", "Misc")
+    cmd = stage.meta["command"]
+    assert cmd.startswith("frustal train-box data/b32_train data/b32j_train --val data/b32_val")
+    assert not any(tok.startswith("/") for tok in cmd.split()), cmd
+    best = stage.meta["history"]["epochs"][stage.meta["history"]["best_epoch"] - 1]
+    assert 0 < best["val_centre_median_m"] < 0.3
