@@ -125,9 +125,16 @@ def test_a_person_labels_an_unlabelled_pool_through_the_file_flow(tmp_path: Path
     try:
         batch, scores, secs = ar.select(3)
         ds = KittiDataset(root)
-        lines = {
-            int(s): f"Car 0 0 0 0 0 1 1 1.5 1.6 {3.5 + 0.1 * k} 0 1.6 {12 + k} 0" for k, s in enumerate(batch)
-        }
+        from kitti.boxes3d import box_centres_uv, ray_points_at_distance
+
+        lines = {}
+        for k, s in enumerate(batch.tolist()):
+            # a car on the ray through the sample's proposal box, so that the answer is in its frustum
+            r = pool.table[s]
+            calib = ds.calib(str(r["frame_id"]))
+            uv = box_centres_uv(np.array([[r["x1"], r["y1"], r["x2"], r["y2"]]]))
+            c = ray_points_at_distance(calib, uv, np.array([12.0 + k]))[0] + np.array([0.0, 0.75, 0.0])
+            lines[s] = f"Car 0 0 0 0 0 1 1 1.5 1.6 {3.5 + 0.1 * k} {c[0]:.2f} {c[1]:.2f} {c[2]:.2f} 0"
         lines[int(batch[0])] = "Background"
         parts = [
             answer_from_kitti(
