@@ -127,7 +127,8 @@ def load_card(path: str | Path) -> ModelCard:
     unknown = set(raw) - set(_REQUIRED) - set(_OPTIONAL)
     if unknown:
         known = ", ".join(list(_REQUIRED) + list(_OPTIONAL))
-        raise ValueError(f"model card {path}: unknown key(s) {', '.join(sorted(unknown))}; known: {known}")
+        names = ", ".join(sorted(repr(k) if not isinstance(k, str) else k for k in unknown))
+        raise ValueError(f"model card {path}: unknown key(s) {names}; known: {known}")
     for key in _REQUIRED:
         if key not in raw:
             raise bad(key, "missing")

@@ -268,3 +268,13 @@ def test_default_detector_card_and_model(kitti_sample) -> None:
     assert (boxes.xyxy[:, [0, 2]] <= w).all() and (boxes.xyxy[:, [1, 3]] <= h).all()
     assert (boxes.scores >= card.score_threshold).all()
     assert set(boxes.classes.tolist()) <= {PAPER_CLASSES.index(c) for c in card.class_map.values()}
+
+
+def test_a_card_whose_key_is_not_text_is_refused_naming_it(tmp_path):
+    """YAML reads `?` as a mapping with one null key (found by the fuzz run): a refusal naming the card."""
+    from proposals.dnn import load_card
+
+    card = tmp_path / "card.yaml"
+    card.write_text("?")
+    with pytest.raises(ValueError, match=r"card\.yaml: unknown key\(s\) None"):
+        load_card(card)
