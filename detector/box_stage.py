@@ -150,10 +150,6 @@ def load_box_stage(path: str | Path) -> BoxStage:
     return BoxStage(net, names, dict(blob.get("meta") or {}))
 
 
-def _mask_seed(seed: int, batch_index: int, t: int, t_total: int) -> int:
-    return (int(seed) * 1_000_003 + batch_index * t_total + t) % (2**63 - 1)
-
-
 @torch.inference_mode()
 def predict_box3d(
     stage: BoxStage,
@@ -171,6 +167,8 @@ def predict_box3d(
     from the deterministic pass, NaN rows where the class has no box (Background, an unknown class, an
     empty frustum); with `mc_samples` = T also ``mc_box3d`` (K, 7, T), T dropout passes of the box head,
     pass t of batch b seeded by (seed, b, t) (torch's RNG is restored)."""
+    from detector.infer import mask_seed  # the ConvNet's seeding of MC passes (infer imports this module)
+
     k = len(frustums)
     out = np.full((k, 7), np.nan)
     mc = np.full((k, 7, mc_samples), np.nan) if mc_samples > 0 else None
@@ -201,7 +199,7 @@ def predict_box3d(
                 res = net(x, oh)
                 out[idx] = _rect_rows(net, res, oh, angle)
                 for t in range(mc_samples):
-                    torch.manual_seed(_mask_seed(seed, b, t, mc_samples))
+                    torch.manual_seed(mask_seed(seed, b, t, mc_samples))
                     mc[idx, :, t] = _rect_rows(net, net(x, oh, mc=True), oh, angle)
     finally:
         if was:

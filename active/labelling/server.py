@@ -328,7 +328,9 @@ def create_app(
             return bad(str(e), 404 if isinstance(e, FileNotFoundError) else 400)
         return Response(png, media_type="image/png")
 
-    async def answer(request: Request) -> Response:
+    async def json_object(request: Request, what: str) -> dict[str, Any] | Response:
+        """A POST route's body as a JSON object, or the refusal to answer with (busy, too large, not
+        JSON, not an object)."""
         if (b := busy()) is not None:
             return b
         try:
@@ -336,7 +338,13 @@ def create_app(
         except Refused as e:
             return bad(str(e), e.status)
         if not isinstance(body, dict):
-            return bad("the answer must be a JSON object")
+            return bad(f"the {what} must be a JSON object")
+        return body
+
+    async def answer(request: Request) -> Response:
+        body = await json_object(request, "answer")
+        if isinstance(body, Response):
+            return body
 
         def submit(d: Any) -> dict[str, Any]:
             # one trip through the worker: the answer, the new state and the next sample's view (the page
@@ -360,14 +368,9 @@ def create_app(
         return JSONResponse(out)
 
     async def fit(request: Request) -> Response:
-        if (b := busy()) is not None:
-            return b
-        try:
-            body = parse_json(await read_body(request, max_body))
-        except Refused as e:
-            return bad(str(e), e.status)
-        if not isinstance(body, dict):
-            return bad("the fit request must be a JSON object")
+        body = await json_object(request, "fit request")
+        if isinstance(body, Response):
+            return body
         try:
             box = await worker.call(lambda d: d.fit(body.get("sample"), body.get("box")))
         except ValueError as e:
