@@ -25,7 +25,8 @@ import torch
 
 from core.io import write_atomic
 from core.version import __version__
-from detector.boxnet import BoxNet, BoxNetConfig, decode_heading, frustum_inputs, to_rect
+from detector.boxnet import BoxNet, BoxNetConfig, frustum_inputs, to_rect
+from detector.model import decode_bins
 
 if TYPE_CHECKING:
     from frustum.store import SampleStore
@@ -215,7 +216,7 @@ def predict_box3d(
 def _rect_rows(
     net: BoxNet, res: dict[str, torch.Tensor], onehot: torch.Tensor, angle: np.ndarray
 ) -> np.ndarray:
-    heading = decode_heading(res["bins"], res["res"]).cpu().numpy()
+    heading = decode_bins(res["bins"], res["res"]).cpu().numpy()
     hwl = net.hwl(res["size"], onehot).cpu().numpy()
     boxes = to_rect(res["centre"].cpu().numpy(), hwl, heading, angle)
     return np.concatenate([boxes.centers, boxes.hwl, boxes.rotation_y[:, None]], axis=1)

@@ -31,8 +31,8 @@ from detector.boxnet import (
     BoxNetConfig,
     box_loss,
     class_templates,
-    decode_heading,
 )
+from detector.model import decode_bins
 from kitti.boxes3d import rotate_y, wrap_angle
 
 if TYPE_CHECKING:
@@ -217,7 +217,7 @@ def evaluate_box_stage(net: BoxNet, data: BoxData, batch_size: int = 256) -> dic
             terms = box_loss(out, net, b["onehot"], b["seg"], b["centre"], b["hwl"], b["heading"])
             losses.append(float(terms["total"]) * len(idx))
             cerr.append((out["centre"] - b["centre"]).norm(dim=1).numpy())
-            h = decode_heading(out["bins"], out["res"])
+            h = decode_bins(out["bins"], out["res"])
             herr.append(np.abs(wrap_angle((h - b["heading"]).numpy())))
             hwl = net.hwl(out["size"], b["onehot"])
             serr.append(((hwl - b["hwl"]).abs() / b["hwl"]).amax(1).numpy())

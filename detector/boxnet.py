@@ -32,6 +32,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from detector.model import angle_bins, bin_centres
 from kitti.boxes3d import Boxes3D, rotate_y, wrap_angle
 
 
@@ -167,32 +168,6 @@ class BoxNet(nn.Module):
 # ------------------------------------------------------------------------------------- heading bins
 
 
-def bin_centres(bins: int) -> torch.Tensor:
-    """(NH,) centres of NH bins of width 2 pi / NH covering [-pi, pi), radians."""
-    width = 2 * math.pi / bins
-    return -math.pi + width * (torch.arange(bins, dtype=torch.float32) + 0.5)
-
-
-def heading_bin(heading: torch.Tensor, bins: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B,) radians -> (bin index (B,) int64, residual (B,) in half-bin widths, in [-1, 1))."""
-    width = 2 * math.pi / bins
-    h = torch.remainder(heading + math.pi, 2 * math.pi) - math.pi
-    k = torch.clamp(((h + math.pi) / width).long(), 0, bins - 1)
-    res = (torch.remainder(h - bin_centres(bins).to(h.device)[k] + math.pi, 2 * math.pi) - math.pi) / (
-        width / 2
-    )
-    return k, res
-
-
-def decode_heading(bins_logits: torch.Tensor, res: torch.Tensor) -> torch.Tensor:
-    """(B, NH) bin logits and residuals -> (B,) heading radians in [-pi, pi)."""
-    nh = bins_logits.shape[1]
-    k = bins_logits.argmax(1)
-    r = res.gather(1, k[:, None])[:, 0]
-    h = bin_centres(nh).to(res.device)[k] + r * (math.pi / nh)
-    return torch.remainder(h + math.pi, 2 * math.pi) - math.pi
-
-
 def box_corners(centre: torch.Tensor, hwl: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
     """(B, 8, 3) corners of boxes given by their centroid (B, 3), h, w, l (B, 3) and yaw (B,) about y (the
     rectified / frustum frames' convention, `kitti.labels.box3d_corners`, corners about the centroid)."""
@@ -240,7 +215,7 @@ def box_loss(
     terms = {"seg": F.cross_entropy(out["seg"].reshape(-1, 2), seg_target.reshape(-1))}
     terms["centre"] = F.huber_loss(out["centre"], centre, delta=2.0, reduction="none").sum(1).mean()
     terms["centre1"] = F.huber_loss(out["centre1"], centre, delta=1.0, reduction="none").sum(1).mean()
-    k, res = heading_bin(heading, nh)
+    k, res = angle_bins(heading, nh)
     terms["heading_bin"] = F.cross_entropy(out["bins"], k)
     pred_res = out["res"].gather(1, k[:, None])[:, 0]
     terms["heading_res"] = F.huber_loss(pred_res, res, delta=1.0)
@@ -338,13 +313,10 @@ __all__ = [
     "BoxLossWeights",
     "BoxNet",
     "BoxNetConfig",
-    "bin_centres",
     "box_corners",
     "box_loss",
     "class_templates",
-    "decode_heading",
     "frustum_inputs",
     "frustum_targets",
-    "heading_bin",
     "to_rect",
 ]

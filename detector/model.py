@@ -215,9 +215,27 @@ class FrustumNet(nn.Module):
         return self.heading_out(f)
 
 
-def _bin_centres(cfg: NetConfig) -> torch.Tensor:
-    width = 2 * math.pi / cfg.heading_bins
-    return -math.pi + width * (torch.arange(cfg.heading_bins, dtype=torch.float32) + 0.5)
+def bin_centres(bins: int) -> torch.Tensor:
+    """(NH,) centres (radians) of NH angle bins of width 2 pi / NH covering [-pi, pi)."""
+    width = 2 * math.pi / bins
+    return -math.pi + width * (torch.arange(bins, dtype=torch.float32) + 0.5)
+
+
+def angle_bins(angle: torch.Tensor, bins: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B,) radians -> (bin index (B,) int64, residual to the bin's centre (B,) in half-bin widths)."""
+    width = 2 * math.pi / bins
+    k = torch.clamp(((wrap_angle(angle) + math.pi) / width).long(), 0, bins - 1)
+    res = wrap_angle(angle - bin_centres(bins).to(angle.device)[k]) / (math.pi / bins)
+    return k, res
+
+
+def decode_bins(logits: torch.Tensor, residuals: torch.Tensor) -> torch.Tensor:
+    """(B, NH) bin logits and (B, NH) residuals (half-bin widths) -> (B,) the angle of the most likely bin,
+    radians in [-pi, pi)."""
+    b = logits.shape[1]
+    k = logits.argmax(1)
+    res = residuals.gather(1, k[:, None])[:, 0]
+    return wrap_angle(bin_centres(b).to(logits.device)[k] + res * (math.pi / b))
 
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
@@ -230,9 +248,7 @@ def decode_heading(raw: torch.Tensor, cfg: NetConfig) -> torch.Tensor:
     if cfg.heading == "sincos":
         return wrap_angle(torch.atan2(raw[:, 0], raw[:, 1]))
     b = cfg.heading_bins
-    k = raw[:, :b].argmax(1)
-    res = raw[:, b:].gather(1, k[:, None])[:, 0]
-    return wrap_angle(_bin_centres(cfg).to(raw.device)[k] + res * (math.pi / b))
+    return decode_bins(raw[:, :b], raw[:, b:])
 
 
 def heading_loss(raw: torch.Tensor, alpha: torch.Tensor, cfg: NetConfig) -> torch.Tensor:
@@ -243,9 +259,7 @@ def heading_loss(raw: torch.Tensor, alpha: torch.Tensor, cfg: NetConfig) -> torc
         target = torch.stack([torch.sin(alpha), torch.cos(alpha)], 1)
         return F.mse_loss(raw, target)
     b = cfg.heading_bins
-    width = 2 * math.pi / b
-    k = torch.clamp(((wrap_angle(alpha) + math.pi) / width).long(), 0, b - 1)
-    res = wrap_angle(alpha - _bin_centres(cfg).to(raw.device)[k]) / (math.pi / b)
+    k, res = angle_bins(alpha, b)
     pred_res = raw[:, b:].gather(1, k[:, None])[:, 0]
     return F.cross_entropy(raw[:, :b], k) + F.smooth_l1_loss(pred_res, res)
 

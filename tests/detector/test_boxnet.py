@@ -14,12 +14,11 @@ from detector.boxnet import (
     BoxNet,
     BoxNetConfig,
     box_corners,
-    decode_heading,
     frustum_inputs,
     frustum_targets,
-    heading_bin,
     to_rect,
 )
+from detector.model import angle_bins, decode_bins
 from frustum.store import GEOMETRY_DTYPE, SampleStore, empty_table
 from kitti.boxes3d import Boxes3D, rotate_y
 from kitti.labels import box3d_corners
@@ -61,10 +60,10 @@ def _car_frustum(rng, centre, yaw, hwl=(1.5, 1.6, 3.9), clutter=60, surface=300)
 
 def test_heading_bins_round_trip():
     h = torch.tensor([-3.1, -1.0, 0.0, 0.3, 2.0, 3.1])
-    k, res = heading_bin(h, 12)
+    k, res = angle_bins(h, 12)
     logits = torch.nn.functional.one_hot(k, 12).float()
     residuals = res[:, None].expand(-1, 12)
-    np.testing.assert_allclose(decode_heading(logits, residuals).numpy(), h.numpy(), atol=1e-5)
+    np.testing.assert_allclose(decode_bins(logits, residuals).numpy(), h.numpy(), atol=1e-5)
     assert (res.abs() <= 1.0 + 1e-6).all()
 
 

@@ -25,7 +25,7 @@ from hypothesis import strategies as st  # noqa: E402
 DEFAULT_EXAMPLES = 40
 SLOW_EXAMPLES = 1200
 GENERATED: Counter[str] = Counter()
-"""reader -> inputs generated in this session (conftest.py prints the count at the end)."""
+"""reader -> inputs generated in this test run (conftest.py prints the count at the end)."""
 RUNS = [
     pytest.param(DEFAULT_EXAMPLES, id="bounded"),
     pytest.param(SLOW_EXAMPLES, id="long", marks=pytest.mark.slow),
