@@ -145,13 +145,16 @@ def _savings_section(runs: list[Run], out: Path, opt: ReportOptions, title: str)
     head = [f"Accuracy {100 * v:g}%" for v in tables.CLS_LEVELS] + [
         f"MSE {100 * v:g}%" for v in tables.LOC_LEVELS
     ]
-    groups = [(f"data set {i + 1} ({r.path.name})", [r]) for i, r in enumerate(runs)] if len(runs) > 1 else []
-    groups.append(("pooled over the data sets" if len(runs) > 1 else "this run", runs))
+    many = len(runs) > 1
+    groups = [(f"data set {i + 1} ({r.path.name})", [r], "repeats") for i, r in enumerate(runs) if many]
+    groups.append(("pooled over the data sets" if many else "this run", runs, "repeats"))
+    if many:  # the interval a user meets on the next data set: sets drawn, then repeats within them
+        groups.append((f"over the {len(runs)} data sets (sets, then repeats, drawn)", runs, "sets"))
     csv_rows: list[dict[str, object]] = []
     try:
-        for label, rs in groups:
+        for label, rs, resample in groups:
             table = savings.savings_table(
-                rs, levels, opt.baseline, opt.rule, opt.read, opt.two_sided, opt.n_boot
+                rs, levels, opt.baseline, opt.rule, opt.read, opt.two_sided, opt.n_boot, resample=resample
             )
             if not table:
                 sec.text.append(f"{label}: no {display_name(opt.baseline)} ledger, savings are not computed.")
@@ -174,6 +177,7 @@ def _savings_section(runs: list[Run], out: Path, opt: ReportOptions, title: str)
                             "n_baseline": "" if iv.n_baseline is None else round(iv.n_baseline, 1),
                             "share_unreached": round(iv.unreached, 4),
                             "repeats": sum(len(r.ledgers.get(s, [])) for r in rs),
+                            "resample": resample,
                         }
                     )
                 rows.append(row)
@@ -187,7 +191,9 @@ def _savings_section(runs: list[Run], out: Path, opt: ReportOptions, title: str)
         "Each cell: the saving in labels against the Baseline from the mean curves (as Table I, crossing"
         f" read {how}), then its 95% percentile bootstrap interval over {opt.n_boot} resamples of the "
         "repeats (the strategy's and the Baseline's repeats drawn with replacement within each data set;"
-        " errors relative to each set's own fully trained network, so sets pool as more repeats). '(x% "
+        " errors relative to each set's own fully trained network, so sets pool as more repeats). With"
+        " several data sets, the last table's interval is two-stage: the sets are drawn with replacement,"
+        " then the repeats within each drawn set, so it holds the spread between data sets as well. '(x% "
         "n.r.)': the share of resamples in which a curve does not reach the level (left out of the "
         "interval); 'Baseline n.r.': the Baseline's mean curve does not reach it (extend the Baseline "
         "with --extend)."

@@ -16,9 +16,13 @@ from eval.report.document import ReportContext, RowTable, Section, Table, save_t
 
 
 def _status_rows(run: Run) -> list[dict[str, object]]:
+    """One row per ledger, the repeats in use and those set aside as unfinished (`Run.in_progress`)."""
     rows = []
-    for s in run.strategies:
-        for led in run.ledgers[s]:
+    names = list(run.strategies) + [s for s in run.in_progress if s not in run.strategies]
+    for s in names:
+        group = [(led, "used") for led in run.ledgers.get(s, [])]
+        group += [(led, "unfinished, left out") for led in run.in_progress.get(s, [])]
+        for led, state in sorted(group, key=lambda x: x[0].repeat):
             st = led.steps()
             steps = [int(x) for x in st.step]
             missing = sorted(set(range(max(steps) + 1)) - set(steps)) if steps else []
@@ -26,6 +30,7 @@ def _status_rows(run: Run) -> list[dict[str, object]]:
                 {
                     "strategy": display_name(s),
                     "repeat": led.repeat,
+                    "state": state,
                     "finished steps": len(steps),
                     "last step": steps[-1] if steps else "",
                     "labelled at last step": int(st.columns["n_labelled"][-1]) if steps else "",
@@ -105,13 +110,16 @@ def summary_sections(ctx: ReportContext) -> list[Section]:
     """One paragraph: the ledgers, their strategies and how far they got."""
     run = ctx.run
     status_rows = _status_rows(run)
-    done = [int(r["finished steps"]) for r in status_rows]
-    gaps = sum(1 for r in status_rows if r["missing steps"])
+    used = [r for r in status_rows if r["state"] == "used"]
+    done = [int(r["finished steps"]) for r in used]
+    gaps = sum(1 for r in used if r["missing steps"])
+    aside = len(status_rows) - len(used)
     text = (
         f"{len(status_rows)} ledgers ({len(run.strategies)} strategies: "
         + ", ".join(display_name(s) for s in run.strategies)
-        + f"); finished steps per ledger: {min(done, default=0)} to {max(done, default=0)}"
+        + f"); finished steps per ledger used: {min(done, default=0)} to {max(done, default=0)}"
         + (f"; {gaps} ledger(s) with missing steps" if gaps else "")
+        + (f"; {aside} unfinished repeat(s) left out (marked in the progress table)" if aside else "")
         + ". Only finished steps are used; the per-ledger progress is at the end of this page."
     )
     return [Section("Run summary", [text])]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
 import re
 import shutil
@@ -168,6 +169,12 @@ def test_report_missing_step_in_progress_and_no_full(tmp_path: Path) -> None:
     assert "2, 4" in status  # the missing step is reported
     assert (tmp_path / "out" / "fig3_learning_curves.png").is_file()
     assert (tmp_path / "out" / "fig5_class_distribution.png").is_file()
+    # the repeats set aside as unfinished are in the progress table, marked, not dropped
+    rows = list(csv.DictReader(io.StringIO(status)))
+    assert {(r["strategy"], r["repeat"], r["state"]) for r in rows if r["state"] != "used"} == {
+        ("MC-dropout + MI", "0", "unfinished, left out"),
+        ("Softmax + Entropy", "0", "unfinished, left out"),
+    }
     # the page links its figures relatively: moved as a folder, it still shows every one
     moved = (tmp_path / "out").rename(tmp_path / "moved #1?")
     linked = _linked_pngs(moved / "report.html")
@@ -477,10 +484,15 @@ def test_report_savings_intervals_per_set_and_pooled(tmp_path: Path) -> None:
     assert main(args + ["--crossing", "interpolate"]) == 0
     rows = list(csv.DictReader((out / "savings.csv").open()))
     sets = {r["data sets"] for r in rows}
-    assert sets == {"data set 1 (A)", "data set 2 (B)", "pooled over the data sets"}
+    set_level = "over the 2 data sets (sets, then repeats, drawn)"
+    assert sets == {"data set 1 (A)", "data set 2 (B)", "pooled over the data sets", set_level}
     pooled = [r for r in rows if r["data sets"].startswith("pooled") and r["task"] == "cls"]
     assert {int(r["repeats"]) for r in pooled} == {6}
-    for r in pooled:
+    two_stage = [r for r in rows if r["data sets"] == set_level and r["task"] == "cls"]
+    assert {r["resample"] for r in two_stage} == {"sets"} and {r["resample"] for r in pooled} == {"repeats"}
+    # the same point estimate (the pooled mean curves), only the interval's resampling differs
+    assert [r["saving_percent"] for r in two_stage] == [r["saving_percent"] for r in pooled]
+    for r in pooled + two_stage:
         if r["saving_percent"] != "" and r["lo"] != "":
             assert float(r["lo"]) <= float(r["saving_percent"]) <= float(r["hi"])
     page = (out / "report.html").read_text()
