@@ -469,13 +469,7 @@ def object_answer(
     if d is None:
         raise ValueError(f"{what} needs the distance d (a KITTI label line: the frame's calibration)")
     sz = np.array([[w, l_, h, d]], dtype=np.float64)
-    return Answers(one, np.array([names.index(cls)], np.int64), _normalised(sz, pool.normalisers), sz)
-
-
-def _normalised(sizes_m: np.ndarray, norm: dict[str, float]) -> np.ndarray:
-    """(K,4) w, l, h, d metres -> (K,4) float32 targets t (the store's normalisers)."""
-    den = np.array([norm["w_max"], norm["l_max"], norm["h_max"], norm["d_max"]])
-    return (np.asarray(sizes_m, dtype=np.float64) / den).astype(np.float32)
+    return Answers(one, np.array([names.index(cls)], np.int64), pool.box_scale.normalise(sz), sz)
 
 
 def concat_answers(parts: Sequence[Answers]) -> Answers:

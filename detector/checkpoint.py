@@ -15,7 +15,6 @@ after a checkpoint was written takes its default, which is the layout that check
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -25,11 +24,13 @@ import torch
 from core.io import write_atomic
 from core.version import __version__
 from detector.model import FrustumNet, NetConfig
+from frustum.targets import BoxScale
 
 FORMAT = "frustal-detector"
 FORMAT_VERSION = 1
-#: the units of the box outputs t = (w, l, h, d) / normalisers (metres); depth_max (the maps') may be absent
-NORMALISER_KEYS = ("w_max", "l_max", "h_max", "d_max")
+#: the units of the box outputs t = (w, l, h, d) / normalisers (metres, `frustum.targets.BoxScale`);
+#: depth_max (the maps') may be absent
+NORMALISER_KEYS = BoxScale.KEYS
 INCOMPATIBLE = ("network layout", "class list", "normalisers")
 
 
@@ -125,9 +126,10 @@ def _check_normalisers(meta: dict[str, Any], expected: Mapping[str, float] | Non
     norm = meta.get("normalisers")
     if not isinstance(norm, dict) or any(k not in norm for k in NORMALISER_KEYS):
         raise refuse("normalisers", f"the checkpoint lacks some of {list(NORMALISER_KEYS)} (got {norm!r})")
-    bad = [k for k in NORMALISER_KEYS if not (isinstance(norm[k], (int, float)) and 0 < norm[k] < math.inf)]
-    if bad:
-        raise refuse("normalisers", f"{bad} must be positive numbers (got {norm!r})")
+    try:
+        BoxScale.from_mapping(norm, "the checkpoint's normalisers")
+    except ValueError as e:
+        raise refuse("normalisers", str(e)) from None
     if expected is not None:
         keys = [*NORMALISER_KEYS, *(["depth_max"] if "depth_max" in norm and "depth_max" in expected else [])]
         differ = [k for k in keys if float(norm[k]) != float(expected[k])]

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from core.resources import package_file
+from frustum.targets import BoxScale
 from kitti.boxes3d import ray_points_at_distance
 
 if TYPE_CHECKING:
@@ -324,8 +325,7 @@ class Detector:
     @property
     def scale(self) -> np.ndarray:
         """(4,) float64 metres: the normalisers of t = (w, l, h, d)."""
-        nz = self.meta["normalisers"]
-        return np.array([nz["w_max"], nz["l_max"], nz["h_max"], nz["d_max"]], dtype=np.float64)
+        return BoxScale.from_mapping(self.meta["normalisers"], "the detector's normalisers").scale
 
     def detect(self, frame: Frame, proposals: Boxes2D | None = None) -> FrameDetections:
         """One frame (a `kitti.Frame`) -> its `FrameDetections`. proposals: `Boxes2D` (None: the source's)."""

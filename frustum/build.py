@@ -246,22 +246,6 @@ def _unlabelled_samples(
     )
 
 
-def normalise_targets(raw: np.ndarray, normalisers: dict[str, float]) -> np.ndarray:
-    """(N,4) raw w, l, h, d metres (NaN rows = Background) -> (N,4) float32 targets, zeros for
-    Background."""
-    scale = np.array([normalisers[k] for k in ("w_max", "l_max", "h_max", "d_max")])
-    t = np.asarray(raw, dtype=np.float64) / scale
-    return np.nan_to_num(t, nan=0.0).astype(np.float32)
-
-
-def max_normalisers(gt_dims: np.ndarray) -> dict[str, float]:
-    """The "max" rule: the largest w, l, h, d (metres) of the labelled objects, rounded up to 0.5 m."""
-    if len(gt_dims) == 0:
-        raise ValueError("normalisers 'max': the extracted frames hold no labelled object in front")
-    m = np.ceil(np.asarray(gt_dims).max(axis=0) * 2.0) / 2.0
-    return {k: float(max(v, 0.5)) for k, v in zip(("w_max", "l_max", "h_max", "d_max"), m)}
-
-
 def summarise_counts(counts: Counter, class_names: tuple[str, ...]) -> dict[str, Any]:
     """Counters -> the meta.json ``counts`` dict (per-class counts nested)."""
     out: dict[str, Any] = {k: int(v) for k, v in counts.items() if not k.startswith("class:")}
@@ -275,8 +259,6 @@ __all__ = [
     "FrameSamples",
     "class_setup",
     "frame_samples",
-    "max_normalisers",
-    "normalise_targets",
     "object_dims",
     "sample_geometry",
     "summarise_counts",

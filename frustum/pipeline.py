@@ -93,8 +93,9 @@ def extract_store(
     from tqdm import tqdm
 
     from core.version import __version__
-    from frustum.build import class_setup, max_normalisers, normalise_targets, summarise_counts
+    from frustum.build import class_setup, summarise_counts
     from frustum.store import StoreWriter, open_store
+    from frustum.targets import BoxScale
     from kitti import KittiDataset
 
     ds = KittiDataset(data)
@@ -151,10 +152,10 @@ def extract_store(
                 pool.join()
         raw = np.concatenate(raws) if raws else np.zeros((0, 4))
         if ref is not None:
-            norm = {k: float(ref.normalisers[k]) for k in ("w_max", "l_max", "h_max", "d_max")}
+            norm = ref.box_scale.as_dict()
             rule = f"from {Path(normalisers_from).resolve()}"  # type: ignore[arg-type]  # ref is its store
         elif cfg.normalisers == "max":
-            norm = max_normalisers(np.concatenate(dims))
+            norm = BoxScale.from_maxima(np.concatenate(dims)).as_dict()
             rule = "max"
         else:
             from frustum.config import FIXED_NORMALISERS
@@ -189,5 +190,5 @@ def extract_store(
         lab = np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64)
         parts = [g for g in geoms if g is not None]  # frame_samples gives every frame its geometry
         geometry = np.concatenate(parts) if parts else empty_geometry(0)
-        writer.close(normalise_targets(raw, norm), lab, table, meta, geometry=geometry)
+        writer.close(BoxScale.from_mapping(norm).normalise(raw), lab, table, meta, geometry=geometry)
     return meta

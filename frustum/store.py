@@ -40,6 +40,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from core.io import json_default
+from frustum.targets import BoxScale
 
 TABLE_DTYPE = np.dtype(
     [
@@ -119,6 +120,11 @@ class SampleStore:
     @property
     def normalisers(self) -> dict[str, float]:
         return dict(self.meta["normalisers"])
+
+    @property
+    def box_scale(self) -> BoxScale:
+        """The box targets' normalisation (t = (w, l, h, d) / `BoxScale.scale`, metres)."""
+        return BoxScale.from_mapping(self.meta["normalisers"], f"{self.path or 'store'}: normalisers")
 
     @property
     def size(self) -> int:

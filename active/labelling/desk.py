@@ -311,8 +311,7 @@ class LabelDesk:
     def _predictions(self) -> None:
         """The current network's class and box for every sample of the batch (once a batch)."""
         step = self.step
-        names, norm = self.class_names, self.pool.normalisers
-        scale = np.array([norm["w_max"], norm["l_max"], norm["h_max"], norm["d_max"]])
+        names, scale = self.class_names, self.pool.box_scale.scale
         probs = boxes = None
         if step is not None and step > 0:
             from active.loop import IndexedMaps
