@@ -106,8 +106,26 @@ def _recall_section(recall: dict[str, Any] | None, out: Path, where: str) -> Sec
 # --- builders ------------------------------------------------------------------------------------
 
 
+_NET_KEYS = ("size", "n_conv", "channels", "pool", "pool_out", "pool_after", "n_fc", "fc", "dropout")
+
+
+def network_text(info: dict[str, Any]) -> str:
+    """The network the run's loop trained, from its recorded ``config.net`` (run.json)."""
+    net = (info.get("config") or {}).get("net")
+    if not isinstance(net, dict):
+        return "Network: not recorded in run.json."
+    extra = ", with a heading output" if net.get("heading", "none") != "none" else ""
+    return (
+        "Network: the paper's frustum ConvNet (maps of {size}x{size}, {n_conv} conv layers of {channels} "
+        "kernels, {pool} pooling to {pool_out}x{pool_out} after layer {pool_after}, {n_fc} FC layers of "
+        "{fc}, dropout {dropout}), predicting the class and the box (w, l, h, d){extra}, as recorded in "
+        "run.json. The loop does not use the box stage (`detector/models/box.pt`, the 3D box of "
+        "`frustal detect`)."
+    ).format_map({**dict.fromkeys(_NET_KEYS, "?"), **net, "extra": extra})
+
+
 def summary_sections(ctx: ReportContext) -> list[Section]:
-    """One paragraph: the ledgers, their strategies and how far they got."""
+    """One paragraph: the ledgers, their strategies and how far they got; the network it trained."""
     run = ctx.run
     status_rows = _status_rows(run)
     used = [r for r in status_rows if r["state"] == "used"]
@@ -122,7 +140,7 @@ def summary_sections(ctx: ReportContext) -> list[Section]:
         + (f"; {aside} unfinished repeat(s) left out (marked in the progress table)" if aside else "")
         + ". Only finished steps are used; the per-ledger progress is at the end of this page."
     )
-    return [Section("Run summary", [text])]
+    return [Section("Run summary", [text, network_text(run.info)])]
 
 
 def labelling_sections(ctx: ReportContext) -> list[Section]:

@@ -498,3 +498,14 @@ def test_report_savings_intervals_per_set_and_pooled(tmp_path: Path) -> None:
     page = (out / "report.html").read_text()
     assert "savings with 95% intervals" in page and "interpolated between the two steps" in page
     assert "Compute per run" in page
+
+
+def test_the_report_names_the_network_the_loop_trained() -> None:
+    from eval.report.overview import network_text
+
+    net = {"size": 32, "n_conv": 4, "channels": 16, "pool": "max", "pool_out": 8, "pool_after": 1}
+    text = network_text({"config": {"net": {**net, "fc": 256, "n_fc": 3, "dropout": 0.5}}})
+    assert "maps of 32x32, 4 conv layers of 16 kernels, max pooling to 8x8 after layer 1" in text
+    assert "3 FC layers of 256, dropout 0.5" in text and "heading" not in text
+    assert "with a heading output" in network_text({"config": {"net": {**net, "heading": "bins"}}})
+    assert network_text({"config": {}}) == "Network: not recorded in run.json."
