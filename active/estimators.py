@@ -1,7 +1,9 @@
 """Uncertainty estimators: trained networks -> predictive samples ``probs`` (N, C, S).
 
 One contract for all (as in baal): `Estimator.predict_samples(maps) -> probs (N, C, S)` float32, with
-``probs[n, :, s]`` a softmax distribution over the C classes and S the stochastic samples:
+``probs[n, :, s]`` a softmax distribution over the C classes and S the stochastic samples; an estimator
+that implements `Estimator.predict_sample_boxes` also gives each sample's box (N, 4, S), which the
+location queries (`active.queries`) read:
 
 - ``softmax``: one network, one deterministic pass, S = 1.
 - ``mc``: MC-dropout (Gal & Ghahramani 2016), one network, S = T passes with dropout active at the training
@@ -29,7 +31,7 @@ import numpy as np
 import torch
 
 from core.registry import Registry
-from detector.infer import deterministic_pass, mc_dropout_probs
+from detector.infer import deterministic_pass, mc_dropout_samples
 
 if TYPE_CHECKING:
     from detector.model import FrustumNet, NetConfig
@@ -111,8 +113,16 @@ class Estimator:
             hists.append(h)
         return {"histories": hists}
 
+    def predict_sample_boxes(self, maps: MapRows, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The S stochastic samples with their boxes: (probs (N, C, S), boxes (N, 4, S) normalised t =
+        (w, l, h, d) / the store's `frustum.targets.BoxScale`), float32."""
+        raise NotImplementedError(
+            f"the {self.kind!r} estimator gives no box samples (implement predict_sample_boxes)"
+        )
+
     def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
-        raise NotImplementedError
+        """probs (N, C, S) of `predict_sample_boxes` (the same passes, the same seed)."""
+        return self.predict_sample_boxes(maps, seed=seed)[0]
 
     def predict_fair(self, maps: MapRows) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
@@ -163,9 +173,10 @@ class SoftmaxEstimator(Estimator):
     def __init__(self, net_cfg: NetConfig, train_cfg: NetTrainConfig, **_: Any) -> None:
         super().__init__(net_cfg, train_cfg, kind="softmax")
 
-    def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
+    def predict_sample_boxes(self, maps: MapRows, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
-        return deterministic_pass(self.models[0], maps)[0][:, :, None]
+        probs, boxes = deterministic_pass(self.models[0], maps)
+        return probs[:, :, None], boxes[:, :, None]
 
 
 class MCDropoutEstimator(Estimator):
@@ -179,9 +190,9 @@ class MCDropoutEstimator(Estimator):
             raise ValueError("MC-dropout needs a network with dropout > 0")
         self.T = int(mc_samples)
 
-    def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
+    def predict_sample_boxes(self, maps: MapRows, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         self._check_fitted()
-        return mc_dropout_probs(self.models[0], maps, self.T, seed=seed)
+        return mc_dropout_samples(self.models[0], maps, self.T, seed=seed)
 
 
 class EnsembleEstimator(Estimator):
@@ -235,8 +246,8 @@ class EnsembleEstimator(Estimator):
         outs = [deterministic_pass(m, maps) for m in self.models]
         return np.stack([o[0] for o in outs], axis=2), np.stack([o[1] for o in outs], axis=2)
 
-    def predict_samples(self, maps: MapRows, seed: int = 0) -> np.ndarray:
-        return self._members(maps)[0]
+    def predict_sample_boxes(self, maps: MapRows, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        return self._members(maps)
 
     def predict(self, maps: MapRows, seed: int = 0) -> Prediction:
         probs, boxes = self._members(maps)

@@ -43,7 +43,7 @@ from active.annotators import (
 from active.config import ActiveConfig, to_dict
 from active.estimators import Estimator, Prediction, build_estimator
 from active.ledger import Ledger
-from active.queries import Strategy, parse_strategy, score, select_batch
+from active.queries import BoxSamples, Strategy, get_query, parse_strategy, score, select_batch
 
 if TYPE_CHECKING:
     from detector.train import NetTrainConfig
@@ -156,6 +156,12 @@ class ActiveRun:
     ) -> None:
         self.run_dir = Path(run_dir)
         self.strategy: Strategy = parse_strategy(strategy)
+        if get_query(self.strategy.query).uses_boxes and self.strategy.estimator == "mc":
+            if not cfg.net.box_dropout:
+                raise ValueError(
+                    f"strategy {self.strategy.name!r}: MC-dropout gives the box a spread only when the box "
+                    "output passes the dropout layers; set net.box_dropout: true (or use ensemble-...)"
+                )
         self.repeat = int(repeat)
         self.cfg = cfg
         self.pool, self.val, self.test = pool, val, test
@@ -213,8 +219,7 @@ class ActiveRun:
         targets = np.asarray(self.pool.targets, dtype=np.float32)[samples].copy()
         answers = self.ledger.answers()
         if answers:
-            norm = self.pool.normalisers
-            den = np.array([norm["w_max"], norm["l_max"], norm["h_max"], norm["d_max"]])
+            den = self.pool.box_scale.scale
             for i, s in enumerate(samples.tolist()):
                 if s in answers:
                     lab, *sz = answers[s]
@@ -302,9 +307,14 @@ class ActiveRun:
         t0 = time.perf_counter()
         est = self.estimator_for(step - 1)
         maps = IndexedMaps(self.pool.maps, unl)
-        probs = est.predict_samples(maps, seed=derive_seed(self.seed, step, 2))
+        boxes = None
+        if get_query(self.strategy.query).uses_boxes:
+            probs, t = est.predict_sample_boxes(maps, seed=derive_seed(self.seed, step, 2))
+            boxes = BoxSamples.from_targets(t, self.pool.box_scale.scale, probs, self.background)
+        else:
+            probs = est.predict_samples(maps, seed=derive_seed(self.seed, step, 2))
         rng = np.random.default_rng(derive_seed(self.seed, step, 3))
-        s = score(self.strategy.query, probs, rng)
+        s = score(self.strategy.query, probs, rng, boxes)
         scores_full[unl] = s.astype(np.float32)
         chosen = select_batch(self.strategy.query, probs, s, self.cfg.loop.query_size, rng)
         return np.sort(unl[chosen]), scores_full, time.perf_counter() - t0

@@ -10,6 +10,10 @@ Strategies (the paper's names, ``docs/contracts.md``) pair an estimator with a q
 ``softmax-entropy``, ``mc-entropy``, ``mc-mi``, ``ensemble-entropy``, ``ensemble-mi``, plus the extras
 ``<estimator>-margin``, ``<estimator>-varratio`` and the batch-aware ``<estimator>-badge`` (k-means++ over the
 prediction-space gradient embedding: the batch is spread out, not the top k of the scores).
+
+Location queries (the paper's future work, "location uncertainty") also read the samples' boxes, a
+`BoxSamples`: ``<mc|ensemble>-location`` scores the spread of the box in metres, ``-entropy-location`` its
+rank combined with the class entropy's (`entropy_location`).
 """
 
 from __future__ import annotations
@@ -23,7 +27,9 @@ from core import uncertainty
 from core.names import ESTIMATOR_NAMES, QUERY_NAMES
 from core.registry import Registry
 
-QueryFn = Callable[[np.ndarray, np.random.Generator], np.ndarray]
+QueryFn = Callable[..., np.ndarray]
+"""``fn(probs (N, C, S), rng) -> scores (N,)``; a query with ``uses_boxes`` is called
+``fn(probs, rng, boxes)`` with a `BoxSamples`."""
 BatchFn = Callable[[np.ndarray, np.ndarray, int, np.random.Generator], np.ndarray]
 """``select(probs (N, C, S), scores (N,), k, rng) -> indices (<= k,)``: a batch-aware selection."""
 
@@ -31,29 +37,75 @@ BatchFn = Callable[[np.ndarray, np.ndarray, int, np.random.Generator], np.ndarra
 @dataclass(frozen=True)
 class QuerySpec:
     """A registered query function; ``needs_samples`` = meaningless with S = 1 (a single softmax);
-    ``select`` = a batch-aware selection replacing the top k of the scores (None: the top k)."""
+    ``select`` = a batch-aware selection replacing the top k of the scores (None: the top k);
+    ``uses_boxes`` = the query also reads the samples' boxes (`BoxSamples`)."""
 
     name: str
     fn: QueryFn
     needs_samples: bool = False
     uses_probs: bool = True
     select: BatchFn | None = None
+    uses_boxes: bool = False
 
 
 QUERIES: Registry[QuerySpec] = Registry("query function", entry_point_group="frustal.queries")
 
 
 def register_query(
-    name: str, needs_samples: bool = False, uses_probs: bool = True, select: BatchFn | None = None
+    name: str,
+    needs_samples: bool = False,
+    uses_probs: bool = True,
+    select: BatchFn | None = None,
+    uses_boxes: bool = False,
 ):
     """Decorator: register ``fn(probs (N,C,S), rng) -> scores (N,)`` under ``name`` (and, for a batch-aware
-    query, the ``select`` that picks the batch from probs and scores)."""
+    query, the ``select`` that picks the batch from probs and scores; with ``uses_boxes``, ``fn`` takes
+    a third argument, the `BoxSamples`)."""
 
     def deco(fn: QueryFn) -> QueryFn:
-        QUERIES.register(name, QuerySpec(name, fn, needs_samples, uses_probs, select))
+        QUERIES.register(name, QuerySpec(name, fn, needs_samples, uses_probs, select, uses_boxes))
         return fn
 
     return deco
+
+
+@dataclass(frozen=True)
+class BoxSamples:
+    """The boxes of the S stochastic samples of N pool samples, for the location queries.
+
+    metres: (N, 4, S) float64 w, l, h, d in metres (d: the distance of the box centre from the camera,
+    rectified camera frame; the centre lies on the proposal's ray at d, so its spread is d's);
+    object_prob: (N,) the mean prediction's probability that the sample is an object (1 - P(Background);
+    ones without a Background class): a Background sample's box is never trained, so its spread means
+    nothing and is weighted down by it."""
+
+    metres: np.ndarray
+    object_prob: np.ndarray
+
+    @classmethod
+    def from_targets(
+        cls, targets: np.ndarray, scale: np.ndarray, probs: np.ndarray, background: int | None
+    ) -> BoxSamples:
+        """From an estimator's boxes (N, 4, S) in normalised t, the store's `BoxScale.scale` (4,) and the
+        samples' probs (N, C, S)."""
+        t = np.asarray(targets, dtype=np.float64)
+        p = check_probs(probs)
+        if t.ndim != 3 or t.shape[1] != 4 or t.shape[0] != p.shape[0] or t.shape[2] != p.shape[2]:
+            raise ValueError(
+                f"box samples must have shape (N, 4, S) = {(p.shape[0], 4, p.shape[2])}, got {t.shape}"
+            )
+        obj = np.ones(p.shape[0]) if background is None else 1.0 - p[:, background, :].mean(axis=1)
+        return cls(t * np.asarray(scale, dtype=np.float64)[None, :, None], obj)
+
+    def spread(self) -> dict[str, np.ndarray]:
+        """(N,) standard deviations over the S samples (population, metres): ``centre`` (of d), ``size``
+        (the root of the summed variances of w, l, h) and ``box`` (of all four)."""
+        var = self.metres.var(axis=2)
+        return {
+            "centre": np.sqrt(var[:, 3]),
+            "size": np.sqrt(var[:, :3].sum(axis=1)),
+            "box": np.sqrt(var.sum(axis=1)),
+        }
 
 
 def check_probs(probs: np.ndarray) -> np.ndarray:
@@ -109,16 +161,49 @@ def random_scores(probs: np.ndarray, rng: np.random.Generator | None = None) -> 
     return rng.random(int(np.asarray(probs).shape[0]))
 
 
+def percentile_ranks(x: np.ndarray) -> np.ndarray:
+    """(N,) -> (N,) in (0, 1]: each value's rank over N (ties share their mean rank), divided by N."""
+    v = np.asarray(x, dtype=np.float64)
+    _, inv, cnt = np.unique(v, return_inverse=True, return_counts=True)
+    upper = np.cumsum(cnt)
+    mean_rank = (upper - cnt + 1 + upper) / 2.0
+    return mean_rank[inv.reshape(-1)] / max(v.size, 1)
+
+
+@register_query("location", needs_samples=True, uses_boxes=True)
+def location(probs: np.ndarray, rng: np.random.Generator | None, boxes: BoxSamples) -> np.ndarray:
+    """The box's spread over the samples, in metres (`BoxSamples.spread`'s ``box``: centre and size
+    together), times the probability that the sample is an object."""
+    return boxes.spread()["box"] * boxes.object_prob
+
+
+@register_query("entropy-location", needs_samples=True, uses_boxes=True)
+def entropy_location(probs: np.ndarray, rng: np.random.Generator | None, boxes: BoxSamples) -> np.ndarray:
+    """The mean of the class entropy's and the `location` score's percentile ranks over the pool, in
+    (0, 1]. Ranks, not a weighted sum: the two are in different units (nats, metres) and their spread over
+    the pool changes from step to step, so any fixed weight would let one of them decide; a sample high on
+    both outranks one high on either."""
+    return 0.5 * (percentile_ranks(entropy(probs)) + percentile_ranks(location(probs, rng, boxes)))
+
+
 def get_query(name: str) -> QuerySpec:
     return QUERIES.get(name)
 
 
-def score(name: str, probs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Scores (N,) float64 of query ``name`` on ``probs`` (N, C, S)."""
+def score(
+    name: str, probs: np.ndarray, rng: np.random.Generator, boxes: BoxSamples | None = None
+) -> np.ndarray:
+    """Scores (N,) float64 of query ``name`` on ``probs`` (N, C, S) (and ``boxes``, for a location
+    query)."""
     spec = get_query(name)
     if spec.uses_probs:
         check_probs(probs)
-    out = np.asarray(spec.fn(probs, rng), dtype=np.float64)
+    if spec.uses_boxes:
+        if boxes is None:
+            raise ValueError(f"query {name!r} reads the samples' boxes: pass boxes (a BoxSamples)")
+        out = np.asarray(spec.fn(probs, rng, boxes), dtype=np.float64)
+    else:
+        out = np.asarray(spec.fn(probs, rng), dtype=np.float64)
     if out.shape != (np.asarray(probs).shape[0],):
         raise ValueError(
             f"query {name!r} returned shape {out.shape}, expected ({np.asarray(probs).shape[0]},)"

@@ -10,6 +10,8 @@ QUERY_NAMES: dict[str, str] = {
     "margin": "Margin",
     "varratio": "Variation ratio",
     "badge": "BADGE",
+    "location": "Location",
+    "entropy-location": "Entropy + Location",
 }
 
 

@@ -163,9 +163,25 @@ def mc_dropout_probs(
     Torch's global RNG (and the GPU's, on a GPU) is restored afterwards. batch_size: None =
     `detector.device.inference_batch` (the masks depend on it: they are seeded per batch).
     """
+    return mc_dropout_samples(model, maps, T, seed, batch_size, cache_trunk, device)[0]
+
+
+def mc_dropout_samples(
+    model: FrustumNet,
+    maps: MapRows,
+    T: int,
+    seed: int = 0,
+    batch_size: int | None = None,
+    cache_trunk: bool = True,
+    device: str | torch.device | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`mc_dropout_probs`' passes with their boxes: (probs (N, C, T), boxes (N, 4, T) normalised t), both
+    float32. The boxes vary over the passes only where the box output passes the dropout layers
+    (``NetConfig.box_dropout``); otherwise every pass gives the same box."""
     if T < 1:
         raise ValueError(f"MC-dropout needs T >= 1 passes, got {T}")
-    return _passes(model, maps, False, T, seed, batch_size, cache_trunk, device)["mc_probs"]
+    out = _passes(model, maps, False, T, seed, batch_size, cache_trunk, device)
+    return out["mc_probs"], out["mc_boxes"]
 
 
 def predict_probs(

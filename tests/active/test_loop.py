@@ -255,13 +255,38 @@ def test_loop_with_a_batch_aware_query(tmp_path, opened):
         assert 0 <= np.nanmin(sc) and np.nanmax(sc) <= np.log(n_cls) + 1e-6
 
 
+@pytest.mark.parametrize("strategy", ["ensemble-location", "ensemble-entropy-location", "mc-location"])
+def test_loop_with_a_location_query(tmp_path, opened, strategy):
+    """The location queries score the spread of the members' (or the dropout passes') boxes: metres for
+    `location` (>= 0, not all equal), ranks in (0, 1] for the combination; the batch is the top k."""
+    import dataclasses
+
+    cfg = tiny_config(steps=2)
+    if strategy.startswith("mc"):
+        with pytest.raises(ValueError, match="box_dropout"):
+            ActiveRun(tmp_path / "no", strategy, 0, cfg, opened["pool"], opened["val"], opened["test"])
+        cfg = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, box_dropout=True))
+    run = ActiveRun(tmp_path, strategy, 0, cfg, opened["pool"], opened["val"], opened["test"])
+    assert run.run() == 2
+    run.close()
+    with Ledger(ledger_path(tmp_path, strategy, 0)) as led:
+        samples, _labels, lstep = led.labelled()
+        sc = led.array(2, "pool_scores")
+        q = samples[lstep == 2]
+        rest = np.setdiff1d(np.flatnonzero(np.isfinite(sc)), q)
+        assert len(q) == 16 and sc[q].min() >= sc[rest].max()
+        finite = sc[np.isfinite(sc)]
+        assert finite.min() >= 0 and np.ptp(finite) > 0
+        if "entropy" in strategy:
+            assert finite.max() <= 1.0
+
+
 class Oracle:
     """An annotator of one's own: the pool's classes, its boxes in metres (from the store's targets)."""
 
     def __init__(self, pool) -> None:
         self.pool, self.asked = pool, []
-        norm = pool.normalisers
-        self.den = np.array([norm["w_max"], norm["l_max"], norm["h_max"], norm["d_max"]])
+        self.den = pool.box_scale.scale
 
     def label(self, samples: np.ndarray) -> Answers:
         samples = np.asarray(samples, dtype=np.int64)

@@ -10,10 +10,14 @@ import pytest
 from active.queries import (
     PAPER_STRATEGIES,
     QUERIES,
+    BoxSamples,
     entropy,
+    entropy_location,
+    location,
     margin,
     mutual_information,
     parse_strategy,
+    percentile_ranks,
     score,
     select_top_k,
     variation_ratio,
@@ -127,7 +131,7 @@ def test_strategies_and_display_names():
         parse_strategy("softmax-mi")
     with pytest.raises(ValueError, match="unknown strategy"):
         parse_strategy("bald")
-    with pytest.raises(ValueError, match="known: badge, entropy, margin, mi, random, varratio"):
+    with pytest.raises(ValueError, match="known: badge, entropy, entropy-location, location, margin, mi, random, varratio"):
         parse_strategy("mc-foo")
 
 
@@ -202,3 +206,56 @@ def test_badge_never_picks_labelled_and_handles_small_pools() -> None:
 def test_badge_strategies_parse() -> None:
     assert parse_strategy("ensemble-badge").display == "Ensemble + BADGE"
     assert parse_strategy("softmax-badge").query == "badge"
+
+
+def test_location_spread_of_two_members_that_disagree_on_the_centre() -> None:
+    """Two members, sample 0: the same size, distances 20 m and 22 m (the centre on the ray 2 m apart):
+    its centre spread is 1 m (the population standard deviation of two values 2 m apart), size 0; sample
+    1: both members agree; sample 2: the sizes differ by 0.6 m in width and 0.8 m in length."""
+    scale = np.array([3.0, 20.0, 4.0, 80.0])  # w_max, l_max, h_max, d_max (metres of t = 1)
+    m = np.zeros((3, 4, 2))
+    m[0] = [[1.8, 1.8], [4.2, 4.2], [1.5, 1.5], [20.0, 22.0]]
+    m[1] = [[1.8, 1.8], [4.2, 4.2], [1.5, 1.5], [30.0, 30.0]]
+    m[2] = [[1.5, 2.1], [4.0, 4.8], [1.5, 1.5], [30.0, 30.0]]
+    probs = np.full((3, 3, 2), 1.0 / 3.0)
+    boxes = BoxSamples.from_targets(m / scale[None, :, None], scale, probs, background=None)
+    np.testing.assert_allclose(boxes.metres, m)
+    sp = boxes.spread()
+    np.testing.assert_allclose(sp["centre"], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(sp["size"], [0.0, 0.0, 0.5], atol=1e-12)  # sqrt(0.3^2 + 0.4^2)
+    np.testing.assert_allclose(sp["box"], [1.0, 0.0, 0.5], atol=1e-12)
+    rng = np.random.default_rng(0)
+    np.testing.assert_allclose(score("location", probs, rng, boxes), [1.0, 0.0, 0.5], atol=1e-12)
+    with pytest.raises(ValueError, match="reads the samples' boxes"):
+        score("location", probs, rng)
+    # with a Background class (index 2), the spread is weighted by P(object) of the mean prediction
+    bg = np.zeros((3, 3, 2))
+    bg[:, 0, :], bg[:, 2, :] = 0.25, 0.75
+    wb = BoxSamples.from_targets(m / scale[None, :, None], scale, bg, background=2)
+    np.testing.assert_allclose(location(bg, rng, wb), [0.25, 0.0, 0.125], atol=1e-12)
+    with pytest.raises(ValueError, match=r"\(N, 4, S\)"):
+        BoxSamples.from_targets(m[:, :3], scale, probs, None)
+
+
+def test_percentile_ranks_share_ties() -> None:
+    np.testing.assert_allclose(percentile_ranks(np.array([0.3, 0.1, 0.3, 0.9])), [0.625, 0.25, 0.625, 1.0])
+    assert percentile_ranks(np.zeros(0)).shape == (0,)
+
+
+def test_entropy_and_location_combine_by_rank() -> None:
+    """Sample 0 is the most uncertain class-wise and box-wise, 1 only class-wise, 2 only box-wise: the
+    combination ranks 0 first, then 1 and 2 level, 3 (certain in both) last."""
+    sure, unsure = [0.98, 0.01, 0.01], [0.34, 0.33, 0.33]
+    probs = np.array([unsure, unsure, sure, sure])[:, :, None].repeat(2, axis=2)
+    probs[1, :, 1] = [0.4, 0.3, 0.3]  # a little less class-uncertain than sample 0
+    m = np.zeros((4, 4, 2))
+    m[:, :3] = 1.5
+    m[:, 3] = [[20.0, 24.0], [20.0, 20.0], [20.0, 23.0], [20.0, 20.0]]
+    boxes = BoxSamples(m, np.ones(4))
+    s = entropy_location(probs, None, boxes)
+    assert s[0] == s.max() == 1.0 and s[3] == s.min()
+    assert s[1] == pytest.approx(s[2]) and s[0] > s[1] > s[3]
+    assert parse_strategy("ensemble-entropy-location").query == "entropy-location"
+    assert parse_strategy("mc-location").estimator == "mc"
+    with pytest.raises(ValueError, match="needs several samples"):
+        parse_strategy("softmax-location")
