@@ -72,8 +72,11 @@ def _passes(
     _check(model, maps)
     dev = device if isinstance(device, torch.device) else resolve_device(device)
     batch_size = inference_batch(getattr(model, "cfg", None), batch_size, dev)
-    was_training = model.training
-    model.eval()
+    # each module's mode, restored exactly afterwards; a model already in eval mode (detect's, every
+    # frame) is not walked by train()/eval() twice a call
+    modes = [m.training for m in model.modules()]
+    if any(modes):
+        model.eval()
     probs, boxes, mcp, mcb, alphas = [], [], [], [], []
     cfg = getattr(model, "cfg", None)
     with_heading = deterministic and getattr(cfg, "heading", "none") != "none"
@@ -102,7 +105,9 @@ def _passes(
                     mcp.append(torch.stack(ps, dim=2).cpu().numpy())
                     mcb.append(torch.stack(bs, dim=2).cpu().numpy())
     finally:
-        model.train(was_training)
+        if any(modes):
+            for m, mode in zip(model.modules(), modes):
+                m.training = mode
     c = model.cfg.num_classes
 
     def cat(parts: list[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:

@@ -30,6 +30,14 @@ def test_predict_shapes_and_mc():
     # batching does not change the deterministic pass
     assert np.allclose(predict_probs(net, maps, batch_size=7), p1, atol=1e-6)
     assert not net.training
+    # a model in a mixed mode (a head fitted on a frozen trunk) comes back in that mode, module by module
+    net.train(False)
+    list(net.children())[-1].train(True)
+    modes = [m.training for m in net.modules()]
+    assert any(modes) and not all(modes)
+    assert np.allclose(predict_probs(net, maps, batch_size=7), p1, atol=1e-6)  # the pass itself in eval mode
+    assert [m.training for m in net.modules()] == modes
+    net.train(False)
     out = predict(net, maps[:0])
     assert out["probs"].shape == (0, 5) and out["boxes"].shape == (0, 4)
 
