@@ -125,7 +125,7 @@ def fit_and_evaluate(
         test.targets,
         test.background,
         list(test.class_names),
-        d_max=test.normalisers.get("d_max"),
+        d_max=test.box_scale.d_max,
     )
     return FitResult(model, hist, metrics)
 

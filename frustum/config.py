@@ -7,11 +7,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from frustum.targets import BoxScale
+
 # Fixed heuristic maxima (metres), the default normalisers. Chosen from KITTI's statistics so that
 # nearly every object maps into [0, 1]: widths are below 3 m (trucks 2.6 m on average), heights below
 # 4 m (trams 3.5 m), lengths below 20 m for everything but the longest trams (16 m on average), and the
 # labelled objects lie within 80 m of the LiDAR. Larger values simply give targets > 1 (no clipping).
-FIXED_NORMALISERS: dict[str, float] = {"w_max": 3.0, "l_max": 20.0, "h_max": 4.0, "d_max": 80.0}
+FIXED_NORMALISERS = BoxScale(w_max=3.0, l_max=20.0, h_max=4.0, d_max=80.0)
 
 
 @dataclass(frozen=True)

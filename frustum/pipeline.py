@@ -160,7 +160,7 @@ def extract_store(
         else:
             from frustum.config import FIXED_NORMALISERS
 
-            norm = dict(FIXED_NORMALISERS)
+            norm = FIXED_NORMALISERS.as_dict()
             rule = "fixed"
         norm["depth_max"] = cfg.frustum.depth_max
         summary = summarise_counts(counts, class_names)
