@@ -73,7 +73,12 @@ class _PointMLP(nn.Module):
         b, p, _ = x.shape
         h = x.reshape(b * p, -1)
         for lin, bn in zip(self.linears, self.norms):
-            h = F.relu(bn(lin(h)))
+            if self.training or bn.running_var is None or bn.running_mean is None or lin.bias is None:
+                h = F.relu(bn(lin(h)))
+            else:  # eval: the normalisation folded into the layer, one pass over the B x P rows, not two
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                bias = (lin.bias - bn.running_mean) * scale + bn.bias
+                h = F.relu(F.linear(h, lin.weight * scale[:, None], bias))
         return h.reshape(b, p, -1)
 
 

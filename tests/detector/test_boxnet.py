@@ -194,3 +194,26 @@ def test_the_shipped_box_stage_loads_and_names_its_recipe():
     assert not any(tok.startswith("/") for tok in cmd.split()), cmd
     best = stage.meta["history"]["epochs"][stage.meta["history"]["best_epoch"] - 1]
     assert 0 < best["val_centre_median_m"] < 0.3
+
+
+def test_point_layers_in_eval_mode_fold_the_normalisation_exactly():
+    """`_PointMLP` in eval mode folds each BatchNorm into its Linear: the same output as the two layers
+    one after the other (float32 rounding), and training mode is untouched."""
+    from detector.boxnet import _PointMLP
+
+    torch.manual_seed(0)
+    mlp = _PointMLP([4, 16, 32])
+    for bn in mlp.norms:  # running statistics far from the initial 0 / 1, and an affine part
+        bn.running_mean.uniform_(-2, 2)
+        bn.running_var.uniform_(0.1, 4)
+        bn.weight.data.uniform_(0.5, 2)
+        bn.bias.data.uniform_(-1, 1)
+    x = torch.randn(3, 50, 4)
+    mlp.eval()
+    h = x.reshape(150, 4)
+    for lin, bn in zip(mlp.linears, mlp.norms):
+        h = torch.relu(bn(lin(h)))
+    with torch.no_grad():
+        torch.testing.assert_close(mlp(x), h.reshape(3, 50, 32), rtol=1e-5, atol=1e-5)
+    mlp.train()
+    assert mlp(x).shape == (3, 50, 32)  # batch statistics, as before
