@@ -5,7 +5,8 @@
 
 The baseline is the paper's reading (``--box-stage none``: the ConvNet's (w, l, h, d) on the ray); the
 others add the box stage, the geometric fit, or both. Each configuration runs `Detector.detect` over the
-same frames after one warm-up frame (frames are read once, before timing, so disk reads are not counted).
+same frames after one warm-up frame, interleaved frame by frame (frames are read once, before timing, so
+disk reads are not counted).
 Prints a table and writes benchmarks/results/box.json.
 """
 
@@ -36,10 +37,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--proposals", default="gt")
     ap.add_argument("--box-stage", default="box")
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2, help="torch threads of the four configurations")
+    ap.add_argument(
+        "--one-thread",
+        action="store_true",
+        help="add the paper's reading and detect's default (box stage + fit) at 1 torch thread",
+    )
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "box.json"))
     args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
     ds = KittiDataset(args.data)
     ids = ds.ids(args.split)[: args.frames + 1]
     frames = [ds.frame(i) for i in ids]
@@ -52,21 +57,48 @@ def main(argv: list[str] | None = None) -> int:
         "ConvNet + fit to points": {"box_stage": None, "fit_to_points": True},
         "box stage + fit to points": {"box_stage": args.box_stage, "fit_to_points": True},
     }
-    rows = []
-    base = None
-    for name, kw in configs.items():
-        det = Detector.from_checkpoints(ckpts, **kw)
+    threads = dict.fromkeys(configs, args.threads)
+    if args.one_thread and args.threads != 1:
+        configs["none, 1 thread"] = {"box_stage": None, "fit_to_points": False}
+        configs["box stage + fit to points, 1 thread"] = {"box_stage": args.box_stage, "fit_to_points": True}
+        threads.update({"none, 1 thread": 1, "box stage + fit to points, 1 thread": 1})
+    # Interleaved: every frame runs through every configuration in turn, so that the machine's drift
+    # (other jobs, frequency) falls on all of them alike; configurations one after another differed by
+    # up to 30 % between runs on a shared machine.
+    dets = {name: Detector.from_checkpoints(ckpts, **kw) for name, kw in configs.items()}
+    for name, det in dets.items():
+        torch.set_num_threads(threads[name])
         det.detect(frames[0], proposals[0])  # warm-up
-        t = time.perf_counter()
-        for f, p in zip(frames[1:], proposals[1:]):
+    seconds = dict.fromkeys(configs, 0.0)
+    cpu = dict.fromkeys(configs, 0.0)  # this process's CPU time: what a shared machine's steal does not move
+    for f, p in zip(frames[1:], proposals[1:]):
+        for name, det in dets.items():
+            torch.set_num_threads(threads[name])
+            t, c = time.perf_counter(), time.process_time()
             det.detect(f, p)
-        dt = time.perf_counter() - t
-        rate = (len(frames) - 1) / dt
-        base = base or rate
+            seconds[name] += time.perf_counter() - t
+            cpu[name] += time.process_time() - c
+    rows = []
+    base = base_cpu = None
+    n = len(frames) - 1
+    for name, dt in seconds.items():
+        rate, cpu_ms = n / dt, 1000.0 * cpu[name] / n
+        base, base_cpu = base or rate, base_cpu or cpu_ms
         rows.append(
-            {"config": name, "frames": len(frames) - 1, "seconds": round(dt, 2), "frames_per_s": rate}
+            {
+                "config": name,
+                "threads": threads[name],
+                "frames": n,
+                "seconds": round(dt, 2),
+                "frames_per_s": rate,
+                "cpu_ms_per_frame": round(cpu_ms, 2),
+            }
         )
-        print(f"{name:40s} {rate:7.2f} frames/s  ({rate / base:.2f}x the baseline)", flush=True)
+        print(
+            f"{name:40s} {rate:7.2f} frames/s ({rate / base:.2f}x the baseline)  "
+            f"{cpu_ms:6.1f} CPU ms a frame ({base_cpu / cpu_ms:.2f}x)",
+            flush=True,
+        )
     out = {
         "data": str(args.data),
         "split": args.split,

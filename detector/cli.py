@@ -408,7 +408,14 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
         help="then fit each vehicle's box to its frustum's points (the labelling page's fit: yaw by L-shape "
         "closeness, the visible edges on the points; frustum.boxfit; default on, --no-fit-to-points off)",
     )
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's choice)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: a frame's batch is a few dozen frustums, too small to share; on a "
+        "2-core machine torch's choice of 2 ran detect at less than half the frames/s, benchmarks/README.md;"
+        " 0 = torch's choice)",
+    )
     add_device_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar, no per-object table")
 
