@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -73,13 +74,22 @@ class _PointMLP(nn.Module):
         b, p, _ = x.shape
         h = x.reshape(b * p, -1)
         for lin, bn in zip(self.linears, self.norms):
-            if self.training or bn.running_var is None or bn.running_mean is None or lin.bias is None:
+            folded = None if self.training else _folded(cast(nn.Linear, lin), cast(nn.BatchNorm1d, bn))
+            if folded is None:
                 h = F.relu(bn(lin(h)))
             else:  # eval: the normalisation folded into the layer, one pass over the B x P rows, not two
-                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
-                bias = (lin.bias - bn.running_mean) * scale + bn.bias
-                h = F.relu(F.linear(h, lin.weight * scale[:, None], bias))
+                h = F.relu(F.linear(h, *folded))
         return h.reshape(b, p, -1)
+
+
+def _folded(lin: nn.Linear, bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """(weight, bias) of ``bn(lin(x))`` in eval mode as one linear layer; None without running statistics,
+    an affine part or a bias."""
+    mean, var, gamma, beta = bn.running_mean, bn.running_var, bn.weight, bn.bias
+    if mean is None or var is None or gamma is None or beta is None or lin.bias is None:
+        return None
+    scale = gamma / torch.sqrt(var + bn.eps)
+    return lin.weight * scale[:, None], (lin.bias - mean) * scale + beta
 
 
 def _masked_max(feat: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -131,7 +131,8 @@ def test_strategies_and_display_names():
         parse_strategy("softmax-mi")
     with pytest.raises(ValueError, match="unknown strategy"):
         parse_strategy("bald")
-    with pytest.raises(ValueError, match="known: badge, entropy, entropy-location, location, margin, mi, random, varratio"):
+    known = "known: badge, entropy, entropy-location, location, margin, mi, random, varratio"
+    with pytest.raises(ValueError, match=known):
         parse_strategy("mc-foo")
 
 
