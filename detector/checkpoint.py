@@ -123,10 +123,8 @@ def _check_classes(meta: dict[str, Any], cfg: NetConfig, expected: Sequence[str]
 
 
 def _check_normalisers(meta: dict[str, Any], expected: Mapping[str, float] | None, refuse) -> None:
-    norm = meta.get("normalisers")
-    if not isinstance(norm, dict) or any(k not in norm for k in NORMALISER_KEYS):
-        raise refuse("normalisers", f"the checkpoint lacks some of {list(NORMALISER_KEYS)} (got {norm!r})")
-    try:
+    norm: Any = meta.get("normalisers")
+    try:  # a mapping with every key, each a positive finite number
         BoxScale.from_mapping(norm, "the checkpoint's normalisers")
     except ValueError as e:
         raise refuse("normalisers", str(e)) from None

@@ -152,17 +152,17 @@ def extract_store(
                 pool.join()
         raw = np.concatenate(raws) if raws else np.zeros((0, 4))
         if ref is not None:
-            norm = ref.box_scale.as_dict()
+            scale = ref.box_scale
             rule = f"from {Path(normalisers_from).resolve()}"  # type: ignore[arg-type]  # ref is its store
         elif cfg.normalisers == "max":
-            norm = BoxScale.from_maxima(np.concatenate(dims)).as_dict()
+            scale = BoxScale.from_maxima(np.concatenate(dims))
             rule = "max"
         else:
             from frustum.config import FIXED_NORMALISERS
 
-            norm = FIXED_NORMALISERS.as_dict()
+            scale = FIXED_NORMALISERS
             rule = "fixed"
-        norm["depth_max"] = cfg.frustum.depth_max
+        norm = {**scale.as_dict(), "depth_max": cfg.frustum.depth_max}
         summary = summarise_counts(counts, class_names)
         summary["frames"] = len(ids)
         meta = {
@@ -190,5 +190,5 @@ def extract_store(
         lab = np.concatenate(labels) if labels else np.zeros(0, dtype=np.int64)
         parts = [g for g in geoms if g is not None]  # frame_samples gives every frame its geometry
         geometry = np.concatenate(parts) if parts else empty_geometry(0)
-        writer.close(BoxScale.from_mapping(norm).normalise(raw), lab, table, meta, geometry=geometry)
+        writer.close(scale.normalise(raw), lab, table, meta, geometry=geometry)
     return meta
