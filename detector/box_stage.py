@@ -27,13 +27,17 @@ from core.io import write_atomic
 from core.version import __version__
 from detector.boxnet import BoxNet, BoxNetConfig, frustum_inputs, to_rect
 from detector.model import decode_bins
+from detector.refine import RefineConfig, RefineNet
+from kitti.boxes3d import Boxes3D
 
 if TYPE_CHECKING:
     from frustum.store import SampleStore
     from kitti.calib import Calibration
 
 FORMAT = "frustal-box-stage"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+"""Version 2 adds the optional box refinement (`detector.refine`); a version-1 file is a stage without one."""
 BOX_COLUMNS = ("x", "y", "z", "h", "w", "l", "rotation_y")
 """The 7 columns of a predicted box: centroid x, y, z (rectified camera frame, metres), h, w, l (metres),
 rotation_y (radians)."""
@@ -80,11 +84,14 @@ class Frustums:
 
 @dataclass
 class BoxStage:
-    """A trained box network and the class names of its one-hot input."""
+    """A trained box network and the class names of its one-hot input; refiner: the box refinement
+    (`detector.refine.RefineNet`, the same classes) that corrects the finished box from the points around
+    it, or None."""
 
     net: BoxNet
     class_names: tuple[str, ...]
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+    refiner: RefineNet | None = None
 
     def class_index(self, names: Sequence[str]) -> np.ndarray:
         """(len(names),) int64: each name's index in this stage's classes, through its paper class for a
@@ -114,6 +121,11 @@ def save_box_stage(path: str | Path, stage: BoxStage) -> None:
         "class_names": list(stage.class_names),
         "meta": dict(stage.meta),
     }
+    if stage.refiner is not None:
+        blob["refiner"] = {
+            "config": dataclasses.asdict(stage.refiner.cfg),
+            "state_dict": {k: v.detach().cpu().contiguous() for k, v in stage.refiner.state_dict().items()},
+        }
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 
@@ -135,20 +147,27 @@ def load_box_stage(path: str | Path) -> BoxStage:
         raise ValueError(f"{path}: not a readable box stage ({type(e).__name__}: {e})") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise ValueError(f"{path}: not a frustal box stage (no format tag {FORMAT!r})")
-    if blob.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: box stage format {blob.get('format_version')}, expected {FORMAT_VERSION}")
+    if blob.get("format_version") not in READABLE_VERSIONS:
+        raise ValueError(
+            f"{path}: box stage format {blob.get('format_version')}, expected one of {READABLE_VERSIONS}"
+        )
+    refiner = None
     try:
         cfg = BoxNetConfig(**blob["config"])
         net = BoxNet(cfg)
         net.load_state_dict(blob["state_dict"], strict=True)
+        if blob.get("refiner") is not None:
+            refiner = RefineNet(RefineConfig(**blob["refiner"]["config"]))
+            refiner.load_state_dict(blob["refiner"]["state_dict"], strict=True)
+            refiner.eval()
     except (TypeError, ValueError, KeyError, RuntimeError) as e:
         first = (str(e).strip().splitlines() or [""])[0]
         raise ValueError(f"{path}: the box stage's weights do not fit its config ({first})") from None
     names = tuple(blob.get("class_names") or ())
-    if len(names) != cfg.num_classes:
+    if len(names) != cfg.num_classes or (refiner is not None and refiner.cfg.num_classes != len(names)):
         raise ValueError(f"{path}: {len(names)} class names for {cfg.num_classes} class inputs")
     net.eval()
-    return BoxStage(net, names, dict(blob.get("meta") or {}))
+    return BoxStage(net, names, dict(blob.get("meta") or {}), refiner)
 
 
 @torch.inference_mode()
@@ -222,6 +241,51 @@ def _rect_rows(
     return np.concatenate([boxes.centers, boxes.hwl, boxes.rotation_y[:, None]], axis=1)
 
 
+def finish_boxes(
+    stage: BoxStage | None,
+    clouds_rect: Sequence[np.ndarray],
+    boxes: Boxes3D,
+    types: Sequence[str],
+    fit: bool = True,
+    refine: bool = True,
+    yaw_known: np.ndarray | None = None,
+) -> Boxes3D:
+    """The last steps of a box, the same for `detect` and the labelling page's prefill: K boxes (rectified
+    frame) and their frustums' points (K arrays (n_k, 4): rectified x, y, z metres + reflectance) ->
+
+    1. with `fit`, the boxes of vehicles (`types`, class names or KITTI types, in `frustum.boxfit.FIT_TYPES`
+       through `kitti.classes.RESULT_TYPE_OF`) fitted to their points (`frustum.boxfit.fit_boxes`); a box
+       whose yaw is not known (`yaw_known` False) is searched over +-90 degrees from its yaw;
+    2. with `refine` and a stage that carries a box refinement, every box whose class the stage can name
+       corrected from the points around it (`detector.refine.refine_boxes`).
+    """
+    import dataclasses as dc
+
+    from detector.refine import refine_boxes
+    from frustum.boxfit import FIT_TYPES, FitConfig, fit_boxes
+    from kitti.classes import RESULT_TYPE_OF
+
+    k = len(boxes)
+    loc, hwl, ry = boxes.location.copy(), boxes.hwl.copy(), boxes.rotation_y.copy()
+    known = np.ones(k, bool) if yaw_known is None else np.asarray(yaw_known, dtype=bool)
+    if fit and k:
+        vehicle = np.array([RESULT_TYPE_OF.get(t, t) in FIT_TYPES for t in types], dtype=bool)
+        cfg = FitConfig()
+        for rows, c in (
+            (np.flatnonzero(vehicle & known), cfg),
+            (np.flatnonzero(vehicle & ~known), dc.replace(cfg, yaw_range=np.pi / 2)),
+        ):
+            if len(rows):
+                fitted = fit_boxes([clouds_rect[i] for i in rows], boxes[rows], c)
+                loc[rows], ry[rows] = fitted.location, fitted.rotation_y
+    out = Boxes3D(loc, hwl, ry)
+    if refine and stage is not None and stage.refiner is not None and k:
+        own = stage.class_index(list(types))
+        own[~known & (own >= 0)] = -1  # no yaw to start from: the refinement reads the box's own frame
+        out = refine_boxes(stage.refiner, list(clouds_rect), out, own, rounds=stage.refiner.cfg.rounds)
+    return out
+
+
 def box_spread(mc_box3d: np.ndarray) -> dict[str, np.ndarray]:
     """The spread of MC (or ensemble) box samples (K, 7, S): ``centre_std_m`` (K,) the root of the summed
     variances of x, y, z (metres), ``size_std_m`` (K,) the same for h, w, l, ``heading_std_rad`` (K,) the
@@ -240,6 +304,7 @@ __all__ = [
     "BoxStage",
     "Frustums",
     "box_spread",
+    "finish_boxes",
     "load_box_stage",
     "predict_box3d",
     "save_box_stage",

@@ -253,8 +253,6 @@ def train_box_stage(
     loss, the validation figures (`evaluate_box_stage`) and seconds). Deterministic for a seed and a
     thread count; `resume_path` (module doc) makes it resumable; `init`: a trained stage of the same layout
     to start from (fine-tuning) instead of fresh weights."""
-    from tqdm import tqdm
-
     if len(train) == 0:
         raise ValueError("box stage: no training object (stores without objects, points or geometry)")
     if cfg.threads > 0:
@@ -265,11 +263,58 @@ def train_box_stage(
         net.load_state_dict(init.state_dict())
     else:
         net.set_templates(class_templates(train.hwl, train.labels, net_cfg.num_classes))
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    val_part = val.take(np.arange(min(len(val), cfg.val_max))) if val is not None and len(val) else None
+
+    def batch_loss(idx: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
+        b = _batch_tensors(train, idx, net_cfg, rng, mirror=True)
+        out = net(b["points"], b["onehot"])
+        return box_loss(out, net, b["onehot"], b["seg"], b["centre"], b["hwl"], b["heading"], cfg.loss)[
+            "total"
+        ]
+
+    history, best_epoch = fit_epochs(
+        net, len(train), cfg.epochs, cfg.batch_size, cfg.lr, cfg.weight_decay, cfg.seed, batch_loss,
+        None if val_part is None else (lambda: evaluate_box_stage(net, val_part)),
+        _epoch_line, "box stage", resume_path, progress, log,
+    )  # fmt: skip
+    return net, {
+        "epochs": history,
+        "best_epoch": best_epoch,
+        "config": asdict(cfg),
+        "net": asdict(net_cfg),
+    }
+
+
+def fit_epochs(
+    net: torch.nn.Module,
+    n_train: int,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    weight_decay: float,
+    seed: int,
+    batch_loss: Callable[[np.ndarray, np.random.Generator], torch.Tensor],
+    validate: Callable[[], dict[str, float]] | None,
+    line: Callable[[dict[str, Any]], str],
+    name: str,
+    resume_path: str | Path | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> tuple[list[dict[str, Any]], int]:
+    """The training loop of the point networks (the box stage, the box refinement): Adam with a cosine
+    learning rate from `lr` to 0 over `epochs`, each epoch the `n_train` objects in a new order (a numpy
+    generator of `seed`) in batches of `batch_size` (a batch of one is left out: batch norm), each batch's
+    loss from ``batch_loss(rows, generator)``; after each epoch ``validate()`` (its ``loss`` picks the epoch
+    kept; without it the last epoch is), a log line ``line(row)`` and, with `resume_path`, the state to go
+    on from (`save_epoch_state`). Returns (one dict an epoch, the kept epoch); `net` ends with the kept
+    epoch's weights, in eval mode."""
+    from tqdm import tqdm
+
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda e: 0.5 * (1 + math.cos(math.pi * min(e, cfg.epochs) / cfg.epochs))
+        opt, lambda e: 0.5 * (1 + math.cos(math.pi * min(e, epochs) / epochs))
     )
-    rng = np.random.default_rng(cfg.seed)
+    rng = np.random.default_rng(seed)
     history: list[dict[str, Any]] = []
     best: dict[str, Any] = {"loss": math.inf, "epoch": -1, "state": None}
     start = 0
@@ -281,55 +326,47 @@ def train_box_stage(
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         history, best, start = state["history"], state["best"], state["epoch"]
-        log(f"box stage: resumed after epoch {start} from {resume_path}")
-    val_part = val.take(np.arange(min(len(val), cfg.val_max))) if val is not None and len(val) else None
-    for epoch in range(start, cfg.epochs):
+        log(f"{name}: resumed after epoch {start} from {resume_path}")
+    for epoch in range(start, epochs):
         t0 = time.perf_counter()
         net.train()
-        order = rng.permutation(len(train))
+        order = rng.permutation(n_train)
         total, seen = 0.0, 0
         bar = tqdm(
-            range(0, len(order), cfg.batch_size),
-            desc=f"box epoch {epoch + 1}/{cfg.epochs}",
+            range(0, len(order), batch_size),
+            desc=f"{name} epoch {epoch + 1}/{epochs}",
             unit="batch",
             disable=not progress,
             leave=False,
         )
         for a in bar:
-            idx = order[a : a + cfg.batch_size]
+            idx = order[a : a + batch_size]
             if len(idx) < 2:  # batch norm needs two objects
                 continue
-            b = _batch_tensors(train, idx, net_cfg, rng, mirror=True)
-            out = net(b["points"], b["onehot"])
-            terms = box_loss(out, net, b["onehot"], b["seg"], b["centre"], b["hwl"], b["heading"], cfg.loss)
+            loss = batch_loss(idx, rng)
             opt.zero_grad(set_to_none=True)
-            terms["total"].backward()
+            loss.backward()
             opt.step()
-            total += float(terms["total"].detach()) * len(idx)
+            total += float(loss.detach()) * len(idx)
             seen += len(idx)
-            if progress and seen // cfg.batch_size % 20 == 0:
+            if progress and seen // batch_size % 20 == 0:
                 bar.set_postfix(loss=f"{total / seen:.3f}")
         sched.step()
         row: dict[str, Any] = {"epoch": epoch + 1, "train_loss": total / max(seen, 1)}
-        if val_part is not None:
-            row.update({f"val_{k}": v for k, v in evaluate_box_stage(net, val_part).items()})
+        if validate is not None:
+            row.update({f"val_{k}": v for k, v in validate().items()})
         row["seconds"] = round(time.perf_counter() - t0, 2)
         history.append(row)
         score = row.get("val_loss", row["train_loss"])
-        if score < best["loss"] or val_part is None:
+        if score < best["loss"] or validate is None:
             best = {"loss": score, "epoch": epoch + 1, "state": copy.deepcopy(net.state_dict())}
-        log(_epoch_line(row))
+        log(line(row))
         if resume_path is not None:
-            _save_resume(resume_path, net, opt, sched, rng, history, best, epoch + 1)
+            save_epoch_state(resume_path, net, opt, sched, rng, history, best, epoch + 1)
     if best["state"] is not None:
         net.load_state_dict(best["state"])
     net.eval()
-    return net, {
-        "epochs": history,
-        "best_epoch": best["epoch"],
-        "config": asdict(cfg),
-        "net": asdict(net_cfg),
-    }
+    return history, int(best["epoch"])
 
 
 def _epoch_line(row: dict[str, Any]) -> str:
@@ -345,7 +382,9 @@ def _epoch_line(row: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def _save_resume(path: str | Path, net, opt, sched, rng, history, best, epoch: int) -> None:
+def save_epoch_state(path: str | Path, net, opt, sched, rng, history, best, epoch: int) -> None:
+    """A training's state after `epoch` (weights, optimiser, schedule, generators, history, best epoch),
+    written atomically: what a resumed training reads back."""
     from core.io import write_atomic
 
     state = {
@@ -361,4 +400,11 @@ def _save_resume(path: str | Path, net, opt, sched, rng, history, best, epoch: i
     write_atomic(Path(path), lambda tmp: torch.save(state, tmp))
 
 
-__all__ = ["BoxData", "BoxTrainConfig", "evaluate_box_stage", "train_box_stage"]
+__all__ = [
+    "BoxData",
+    "BoxTrainConfig",
+    "evaluate_box_stage",
+    "fit_epochs",
+    "save_epoch_state",
+    "train_box_stage",
+]

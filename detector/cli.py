@@ -269,28 +269,10 @@ def configure_train_box(parser: argparse.ArgumentParser) -> None:
 def run_train_box(args: argparse.Namespace) -> int:
     """Train the box stage (`detector.box_train`) on the objects of the stores and save it; the training
     state is kept in OUT.resume after each epoch, so the same command after a kill goes on."""
-    import numpy as np
-
     from detector.box_stage import BoxStage, load_box_stage, save_box_stage
-    from detector.box_train import BoxData, BoxNetConfig, BoxTrainConfig, train_box_stage
-    from frustum.store import open_store
+    from detector.box_train import BoxNetConfig, BoxTrainConfig, train_box_stage
 
-    stores = [open_store(p) for p in args.store]
-    names = stores[0].class_names
-    for path, st in zip(args.store[1:], stores[1:]):
-        if st.class_names != names:
-            raise ValueError(f"{path}: classes {list(st.class_names)} differ from {args.store[0]}'s")
-    train = BoxData.from_stores(stores, limit=args.limit)
-    val = BoxData.from_stores([open_store(args.val)]) if args.val else None
-    bg = stores[0].background
-    classes = tuple(n for i, n in enumerate(names) if i != bg)
-    if bg is not None:  # the stage's one-hot: the object classes only
-        keep = [i for i, n in enumerate(names) if n in classes]
-        remap = np.full(len(names), -1)
-        remap[keep] = np.arange(len(keep))
-        train.labels = remap[train.labels]
-        if val is not None:
-            val.labels = remap[val.labels]
+    train, val, classes = _stage_objects(args.store, args.val, None, args.limit)
     net_cfg = BoxNetConfig(num_classes=len(classes), points=args.points, width=args.width)
     init = None
     if args.init:
@@ -332,6 +314,112 @@ def run_train_box(args: argparse.Namespace) -> int:
         )
     print(f"{msg}; wrote {out}")
     return 0
+
+
+def configure_train_refine(parser: argparse.ArgumentParser) -> None:
+    from detector.refine import RefineConfig
+    from detector.refine_train import RefineTrainConfig
+
+    parser.add_argument("box_stage", help="the box stage to add the refinement to: a file or a shipped name")
+    parser.add_argument(
+        "store", nargs="+", help="sample store(s) with frustum points (frustal extract --points)"
+    )
+    parser.add_argument("--val", help="validation store: the epoch with the lowest validation loss is kept")
+    parser.add_argument("--out", required=True, help="box stage file to write: the stage plus its refinement")
+    parser.add_argument("--epochs", type=int, default=RefineTrainConfig.epochs)
+    parser.add_argument("--batch-size", type=int, default=RefineTrainConfig.batch_size)
+    parser.add_argument("--lr", type=float, default=RefineTrainConfig.lr)
+    parser.add_argument("--points", type=int, default=RefineConfig.points, help="points read per box")
+    parser.add_argument("--width", type=int, default=RefineConfig.width, help="layer width multiplier")
+    parser.add_argument(
+        "--scene",
+        action=argparse.BooleanOptionalAction,
+        default=RefineConfig.scene,
+        help="also read where the box stands in the camera frame (a prior on its front and back; the "
+        "training then does not mirror objects left-right)",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--limit", type=int, help="only the first N training objects")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's choice)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run_train_refine(args: argparse.Namespace) -> int:
+    """Train the box refinement (`detector.refine_train`) on the stores' objects and write the box stage
+    with it; the training state is kept in OUT.resume after each epoch, so the same command after a kill
+    goes on."""
+    import dataclasses
+
+    from detector.box_stage import load_box_stage, save_box_stage
+    from detector.refine import RefineConfig
+    from detector.refine_train import RefineTrainConfig, train_refiner
+
+    stage = load_box_stage(shipped_checkpoint(args.box_stage))
+    train, val, _ = _stage_objects(args.store, args.val, stage.class_names, args.limit)
+    net_cfg = RefineConfig(
+        num_classes=len(stage.class_names), points=args.points, width=args.width, scene=args.scene
+    )
+    cfg = RefineTrainConfig(
+        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads
+    )
+    print(
+        f"box refinement: {len(train)} training objects, {0 if val is None else len(val)} validation objects"
+    )
+    out = Path(args.out)
+    net, history = train_refiner(
+        train, val, net_cfg, cfg, resume_path=out.with_name(out.name + ".resume"), progress=not args.quiet
+    )
+    meta = dict(stage.meta)
+    meta["refine"] = {
+        "history": history,
+        "stores": [str(p) for p in args.store],
+        "val_store": args.val,
+        "command": "frustal train-refine " + " ".join(shlex.quote(a) for a in sys.argv[2:]),
+    }
+    save_box_stage(out, dataclasses.replace(stage, refiner=net, meta=meta))
+    out.with_name(out.name + ".resume").unlink(missing_ok=True)
+    best = history["epochs"][history["best_epoch"] - 1]
+    msg = f"box refinement trained on {len(train)} objects, best epoch {history['best_epoch']}"
+    if "val_after_centre_median_m" in best:
+        msg += (
+            f": validation centre median {best['val_before_centre_median_m']:.3f} -> "
+            f"{best['val_after_centre_median_m']:.3f} m, 3D IoU >= 0.7 "
+            f"{100 * best['val_before_iou3d_0.7']:.1f} -> {100 * best['val_after_iou3d_0.7']:.1f} %"
+        )
+    print(f"{msg}; wrote {out}")
+    return 0
+
+
+def _stage_objects(
+    store_paths: Sequence[str], val_path: str | None, classes: tuple[str, ...] | None, limit: int | None
+) -> tuple[Any, Any, tuple[str, ...]]:
+    """The box stage's training and validation objects (`detector.box_train.BoxData`) of the stores, their
+    labels remapped to the stores' classes less Background, which must be `classes` where given -> (train,
+    val, those classes)."""
+    import numpy as np
+
+    from detector.box_train import BoxData
+    from frustum.store import open_store
+
+    stores = [open_store(p) for p in store_paths]
+    names = stores[0].class_names
+    for path, st in zip(store_paths[1:], stores[1:]):
+        if st.class_names != names:
+            raise ValueError(f"{path}: classes {list(st.class_names)} differ from {store_paths[0]}'s")
+    train = BoxData.from_stores(stores, limit=limit)
+    val = BoxData.from_stores([open_store(val_path)]) if val_path else None
+    bg = stores[0].background
+    own = tuple(n for i, n in enumerate(names) if i != bg)
+    if classes is not None and tuple(classes) != own:
+        raise ValueError(f"{store_paths[0]}: classes {list(own)} differ from the box stage's {list(classes)}")
+    if bg is not None:  # the stage's one-hot: the object classes only
+        keep = [i for i, n in enumerate(names) if n in own]
+        remap = np.full(len(names), -1)
+        remap[keep] = np.arange(len(keep))
+        train.labels = remap[train.labels]
+        if val is not None:
+            val.labels = remap[val.labels]
+    return train, val, own
 
 
 def configure_detect(parser: argparse.ArgumentParser) -> None:
@@ -409,6 +497,13 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
         "closeness, the visible edges on the points; frustum.boxfit; default on, --no-fit-to-points off)",
     )
     parser.add_argument(
+        "--refine",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="then correct each box from the points around it in its own frame, where the box stage carries "
+        "a box refinement (frustal train-refine; detector.refine; default on, --no-refine off)",
+    )
+    parser.add_argument(
         "--threads",
         type=int,
         default=1,
@@ -453,6 +548,7 @@ def run_detect(args: argparse.Namespace) -> int:
         box_stage=None if args.box_stage == "none" else args.box_stage,
         fit_to_points=args.fit_to_points,
         heading_from=args.heading,
+        refine=args.refine,
     )
     if detector.background is None and not is_gt and not args.quiet:
         print(

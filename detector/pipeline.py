@@ -246,7 +246,9 @@ class Detector:
     box centre, the paper's reading); fit_to_points: then fit each box to its frustum's points
     (`frustum.boxfit`, the labelling page's "fit to points"); heading_from: with a box stage, whose yaw the
     box takes: ``"box"`` (the stage's own) or ``"network"`` (the ConvNet's heading output, alpha, turned
-    into rotation_y at the stage's centroid; the stage's where the network has no heading).
+    into rotation_y at the stage's centroid; the stage's where the network has no heading); refine: with
+    a box stage that carries a box refinement (`detector.refine`), correct each finished box (after the
+    fit) from the points around it.
     """
 
     models: list[FrustumNet]
@@ -261,6 +263,7 @@ class Detector:
     box_stage: BoxStage | None = None
     fit_to_points: bool = False
     heading_from: str = "box"
+    refine: bool = True
 
     @classmethod
     def from_checkpoints(
@@ -275,6 +278,7 @@ class Detector:
         box_stage: str | Path | None = None,
         fit_to_points: bool = False,
         heading_from: str = "box",
+        refine: bool = True,
     ) -> Detector:
         """Load the checkpoint(s) `paths` (several = an ensemble) and the box stage file `box_stage` (None:
         none); the frustum configuration is the checkpoint's. ValueError when the members disagree or the
@@ -312,6 +316,7 @@ class Detector:
             box_stage=None if box_stage is None else _load_stage(box_stage),
             fit_to_points=fit_to_points,
             heading_from=heading_from,
+            refine=refine,
         )
 
     @property
@@ -375,14 +380,13 @@ class Detector:
             net_alpha = res.get("alpha") if self.heading_from == "network" else None
             wlhd, loc, alpha, ry = _with_box_stage(box3d, frame.calib, wlhd, loc, alpha, ry, net_alpha)
         idx = np.flatnonzero(written)
-        if self.fit_to_points and len(idx):
-            from frustum.boxfit import FIT_TYPES
-            from kitti.classes import RESULT_TYPE_OF
-
-            names = self.class_names
-            vehicle = np.array([RESULT_TYPE_OF.get(names[c], names[c]) in FIT_TYPES for c in cls[idx]])
-            if vehicle.any():
-                wlhd, loc, alpha, ry = _fit_rows(frame.calib, info, idx[vehicle], wlhd, loc, alpha, ry)
+        stage = self.box_stage
+        refine = self.refine and stage is not None and stage.refiner is not None
+        if (self.fit_to_points or refine) and len(idx):
+            wlhd, loc, alpha, ry = _finish_rows(
+                frame.calib, info, idx, [self.class_names[c] for c in cls[idx]], stage,
+                self.fit_to_points, refine, wlhd, loc, alpha, ry,
+            )  # fmt: skip
         keep = suppress_duplicates(
             score[idx], xyxy[idx], wlhd[idx][:, [2, 0, 1]], loc[idx], ry[idx], self.nms_iou, self.nms_space
         )
@@ -445,41 +449,38 @@ def _with_box_stage(
     return wlhd, loc, alpha, ry
 
 
-def _fit_rows(
+def _finish_rows(
     calib: Calibration,
     info: dict[str, np.ndarray],
     idx: np.ndarray,
+    types: list[str],
+    stage: BoxStage | None,
+    fit: bool,
+    refine: bool,
     wlhd: np.ndarray,
     loc: np.ndarray,
     alpha: np.ndarray,
     ry: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(wlhd, location, alpha, rotation_y) with the rows `idx` fitted to their frustums' points
-    (`frustum.boxfit.fit_boxes`); a row without a heading (-10) is fitted from yaw 0 with a search over
-    +-90 degrees."""
-    import dataclasses
-
-    from frustum.boxfit import FitConfig, fit_boxes
+    """(wlhd, location, alpha, rotation_y) with the rows `idx` (their classes `types`) finished from their
+    frustums' points (`detector.box_stage.finish_boxes`: the vehicles' fit, then the refinement); a row
+    without a heading (-10) is fitted from yaw 0 with a search over +-90 degrees."""
+    from detector.box_stage import finish_boxes
     from kitti.boxes3d import Boxes3D
 
     wlhd, loc, alpha, ry = wlhd.copy(), loc.copy(), alpha.copy(), ry.copy()
     pts, off = info["points"], info["point_offsets"]
-    no_heading = ry[idx] == NO_ORIENTATION
-    cfg = FitConfig()
-    for rows, c in (
-        (idx[~no_heading], cfg),
-        (idx[no_heading], dataclasses.replace(cfg, yaw_range=np.pi / 2)),
-    ):
-        if not len(rows):
-            continue
-        start = np.where(ry[rows] == NO_ORIENTATION, 0.0, ry[rows])
-        boxes = Boxes3D(loc[rows], wlhd[rows][:, [2, 0, 1]], start)
-        clouds = [calib.velo_to_rect(pts[off[i] : off[i + 1]]) for i in rows]
-        fitted = fit_boxes(clouds, boxes, c)
-        loc[rows] = fitted.location
-        ry[rows] = fitted.rotation_y
-        wlhd[rows, 3] = fitted.distance(calib)
-        alpha[rows] = fitted.alpha()
+    clouds = []
+    for i in idx:
+        p = pts[off[i] : off[i + 1]]
+        clouds.append(np.concatenate([calib.velo_to_rect(p[:, :3]), p[:, 3:4]], axis=1))
+    known = ry[idx] != NO_ORIENTATION
+    start = Boxes3D(loc[idx], wlhd[idx][:, [2, 0, 1]], np.where(known, ry[idx], 0.0))
+    boxes = finish_boxes(stage, clouds, start, types, fit=fit, refine=refine, yaw_known=known)
+    loc[idx] = boxes.location
+    ry[idx] = boxes.rotation_y
+    wlhd[idx] = boxes.wlhd(calib)
+    alpha[idx] = boxes.alpha()
     return wlhd, loc, alpha, ry
 
 

@@ -26,6 +26,11 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "train": ("detector.cli", "train", "train the LiDAR ConvNet (the fully trained reference)"),
     "train-heading": ("detector.cli", "train_heading", "fit a heading output onto a trained network"),
     "train-box": ("detector.cli", "train_box", "train the box stage: 3D boxes from the frustums' points"),
+    "train-refine": (
+        "detector.cli",
+        "train_refine",
+        "add a box refinement to a box stage",
+    ),
     "detect": ("detector.cli", "detect", "proposals -> frustums -> ConvNet -> KITTI result files"),
     "active": ("active.cli", "active", "run active-learning experiments (and people-in-the-loop)"),
     "label": ("active.labelling.cli", "label", "serve the labelling page: a person answers a run's queries"),

@@ -45,16 +45,21 @@ def stage_prefill(
 ) -> tuple[np.ndarray, np.ndarray, float] | None:
     """The box stage's box for one sample (its frustum's (n,4) velodyne points, proposal box (4,) pixels,
     the class to box) in the page's frame -> (centroid, w l h, yaw), or None where the stage has no box
-    for the class or the frustum is empty."""
-    from detector.box_stage import Frustums, predict_box3d
+    for the class or the frustum is empty. The box is finished as `detect` finishes it
+    (`detector.box_stage.finish_boxes`: a vehicle's fit to the points, then the stage's refinement)."""
+    from detector.box_stage import Frustums, finish_boxes, predict_box3d
 
-    fr = Frustums.from_frame(
-        calib, np.asarray(box2d, dtype=np.float64).reshape(1, 4), points_velo, np.array([0, len(points_velo)])
-    )
+    pts = np.asarray(points_velo)
+    box2d = np.asarray(box2d, dtype=np.float64).reshape(1, 4)
+    fr = Frustums.from_frame(calib, box2d, pts, np.array([0, len(pts)]))
     out = predict_box3d(stage, fr, [class_name], np.array([0]))["box3d"][0]
     if not np.isfinite(out).all():
         return None
-    return rect_to_velo_box(Boxes3D.from_centers(out[None, :3], out[None, 3:6], out[None, 6]), calib)
+    cloud = np.concatenate([calib.velo_to_rect(pts[:, :3]), pts[:, 3:4]], axis=1)
+    box = finish_boxes(
+        stage, [cloud], Boxes3D.from_centers(out[None, :3], out[None, 3:6], out[None, 6]), [class_name]
+    )
+    return rect_to_velo_box(box, calib)
 
 
 def fit_to_points(

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+if str(Path(__file__).resolve().parent) not in sys.path:  # box_support.py, the hand-made frustums
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 CLASSES = ("Small Vehicle", "Human", "Truck", "Tram", "Misc")
 SIZE = 16

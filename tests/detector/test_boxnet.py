@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from box_support import T, car_frustum, objects
 
 from detector.box_stage import BoxStage, Frustums, box_spread, load_box_stage, predict_box3d, save_box_stage
 from detector.box_train import BoxData, BoxTrainConfig, train_box_stage
@@ -19,43 +20,8 @@ from detector.boxnet import (
     to_rect,
 )
 from detector.model import angle_bins, decode_bins
-from frustum.store import GEOMETRY_DTYPE, SampleStore, empty_table
-from kitti.boxes3d import Boxes3D, rotate_y
+from kitti.boxes3d import Boxes3D
 from kitti.labels import box3d_corners
-
-# velodyne -> rectified: x_rect = -y_velo, y_rect = -z_velo, z_rect = x_velo (no offsets: easy to read)
-T = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
-
-
-def _velo(rect: np.ndarray) -> np.ndarray:
-    return np.stack([rect[:, 2], -rect[:, 0], -rect[:, 1]], axis=1)
-
-
-def _car_frustum(rng, centre, yaw, hwl=(1.5, 1.6, 3.9), clutter=60, surface=300):
-    """Points on the two faces of a box the sensor sees (an L in bird's-eye view, 2 % inside the box, as a
-    surface inside its label), plus ground and a wall behind it, in the velodyne frame; and its Boxes3D
-    (rectified frame)."""
-    box = Boxes3D.from_centers(np.array([centre]), np.array([hwl]), np.array([yaw]))
-    h, w, l = (0.98 * v for v in hwl)
-    u = rng.uniform(-0.5, 0.5, size=(surface, 2))
-    face = rng.integers(0, 2, surface)
-    local = np.where(
-        face[:, None] == 0,
-        np.stack([u[:, 0] * l, u[:, 1] * h, np.full(surface, -w / 2)], 1),  # the side facing the camera
-        np.stack([np.full(surface, -l / 2), u[:, 1] * h, u[:, 0] * w], 1),  # the rear
-    )
-    rect = rotate_y(local, yaw) + box.centers[0]
-    ground = np.stack(
-        [rng.uniform(-4, 4, clutter) + centre[0], np.full(clutter, centre[1] + h / 2 + 0.05),
-         rng.uniform(-4, 4, clutter) + centre[2]], 1,
-    )  # fmt: skip
-    wall = np.stack(
-        [rng.uniform(-4, 4, clutter) + centre[0], rng.uniform(-1, 1, clutter) + centre[1],
-         np.full(clutter, centre[2] + 8.0)], 1,
-    )  # fmt: skip
-    pts = np.concatenate([rect, ground, wall])
-    velo = np.concatenate([_velo(pts), rng.uniform(0, 1, (len(pts), 1))], 1).astype(np.float32)
-    return velo, box
 
 
 def test_heading_bins_round_trip():
@@ -78,7 +44,7 @@ def test_box_corners_match_kitti():
 
 def test_frustum_targets_recover_the_box_and_its_points():
     rng = np.random.default_rng(1)
-    velo, box = _car_frustum(rng, centre=(3.0, 0.9, 18.0), yaw=0.5)
+    velo, box = car_frustum(rng, centre=(3.0, 0.9, 18.0), yaw=0.5)
     theta = math.atan2(3.0, 18.0)
     pts, rows = frustum_inputs([velo], T[None], np.array([theta]), 256)
     seg, centre_f, heading_f = frustum_targets(pts, box.centers, box.hwl, box.rotation_y, np.array([theta]))
@@ -93,36 +59,6 @@ def test_frustum_targets_recover_the_box_and_its_points():
     assert abs(centre_f[0, 0]) < 0.2  # the box lies on the frustum's axis
 
 
-def _store(frustums: list[np.ndarray], boxes: list[Boxes3D], thetas: list[float]) -> SampleStore:
-    n = len(frustums)
-    g = np.zeros(n, dtype=GEOMETRY_DTYPE)
-    for i, (b, t) in enumerate(zip(boxes, thetas)):
-        g[i] = (b.centers[0], b.hwl[0], b.rotation_y[0], t, T)
-    offsets = np.concatenate([[0], np.cumsum([len(f) for f in frustums])]).astype(np.int64)
-    meta = {"class_names": ["Small Vehicle", "Human"], "background": None, "size": 8, "normalisers": {}}
-    return SampleStore(
-        maps=np.zeros((n, 2, 8, 8), np.float16),
-        targets=np.zeros((n, 4), np.float32),
-        labels=np.zeros(n, np.int64),
-        table=empty_table(n),
-        meta=meta,
-        points=np.concatenate(frustums),
-        point_offsets=offsets,
-        geometry=g,
-    )
-
-
-def _objects(rng, n):
-    fr, bx, th = [], [], []
-    for _ in range(n):
-        x, z, yaw = rng.uniform(-4, 4), rng.uniform(8, 30), rng.uniform(-math.pi, math.pi)
-        velo, box = _car_frustum(rng, (x, 0.9, z), yaw)
-        fr.append(velo)
-        bx.append(box)
-        th.append(math.atan2(x, z))
-    return _store(fr, bx, th), bx
-
-
 def test_a_trained_box_stage_recovers_hand_made_boxes(tmp_path):
     """Hand-made cars (two visible faces, ground and a wall as clutter): after a short training the box
     stage's centres are within 0.5 m of the truth in median, less than half the error of the frustum's
@@ -131,8 +67,8 @@ def test_a_trained_box_stage_recovers_hand_made_boxes(tmp_path):
     above.)"""
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    train, _ = _objects(rng, 300)
-    test, boxes = _objects(rng, 40)
+    train, _ = objects(rng, 300)
+    test, boxes = objects(rng, 40)
     data = BoxData.from_stores([train])
     val = BoxData.from_stores([test])
     net, history = train_box_stage(
@@ -158,7 +94,7 @@ def test_classes_map_by_name_and_background_gets_no_box():
     stage = BoxStage(net, ("Small Vehicle", "Human"))
     assert stage.class_index(["Car", "Pedestrian", "Background", "Tram"]).tolist() == [0, 1, -1, -1]
     rng = np.random.default_rng(0)
-    velo, _ = _car_frustum(rng, (0.0, 0.9, 10.0), 0.0)
+    velo, _ = car_frustum(rng, (0.0, 0.9, 10.0), 0.0)
     fr = Frustums([velo, velo[:0]], np.stack([T, T]), np.zeros(2))
     res = predict_box3d(stage, fr, ["Small Vehicle", "Background"], np.array([0, 1]), mc_samples=4, seed=3)
     assert np.isfinite(res["box3d"][0]).all() and np.isnan(res["box3d"][1]).all()
