@@ -4,7 +4,8 @@
         [--box-stage box] [--threads 2]
 
 The baseline is the paper's reading (``--box-stage none``: the ConvNet's (w, l, h, d) on the ray); the
-others add the box stage, the geometric fit, or both. Each configuration runs `Detector.detect` over the
+others add the box stage, the geometric fit, both, or the box stage with its refinement (`detect`'s
+default when the stage carries one). Each configuration runs `Detector.detect` over the
 same frames after one warm-up frame, interleaved frame by frame (frames are read once, before timing, so
 disk reads are not counted).
 Prints a table and writes benchmarks/results/box.json.
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--one-thread",
         action="store_true",
-        help="add the paper's reading and detect's default (box stage + fit) at 1 torch thread",
+        help="add the paper's reading, the box stage + fit and the box stage + refinement at 1 torch thread",
     )
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "box.json"))
     args = ap.parse_args(argv)
@@ -51,17 +52,19 @@ def main(argv: list[str] | None = None) -> int:
     source = get_source(args.proposals)
     proposals = [source.propose(f) for f in frames]
     ckpts = default_checkpoint(args.proposals)
-    configs = {
+    stage, fit, refine = args.box_stage, "box stage + fit to points", "box stage + refinement"
+    configs: dict[str, dict] = {
         "none (the ConvNet's box on the ray)": {"box_stage": None, "fit_to_points": False},
-        "box stage": {"box_stage": args.box_stage, "fit_to_points": False},
+        "box stage": {"box_stage": stage, "fit_to_points": False, "refine": False},
         "ConvNet + fit to points": {"box_stage": None, "fit_to_points": True},
-        "box stage + fit to points": {"box_stage": args.box_stage, "fit_to_points": True},
+        fit: {"box_stage": stage, "fit_to_points": True, "refine": False},
+        refine: {"box_stage": stage, "fit_to_points": None, "refine": True},
     }
     threads = dict.fromkeys(configs, args.threads)
     if args.one_thread and args.threads != 1:
-        configs["none, 1 thread"] = {"box_stage": None, "fit_to_points": False}
-        configs["box stage + fit to points, 1 thread"] = {"box_stage": args.box_stage, "fit_to_points": True}
-        threads.update({"none, 1 thread": 1, "box stage + fit to points, 1 thread": 1})
+        for name in ("none (the ConvNet's box on the ray)", fit, refine):
+            configs[f"{name}, 1 thread"] = configs[name]
+            threads[f"{name}, 1 thread"] = 1
     # Interleaved: every frame runs through every configuration in turn, so that the machine's drift
     # (other jobs, frequency) falls on all of them alike; configurations one after another differed by
     # up to 30 % between runs on a shared machine.

@@ -246,19 +246,23 @@ def finish_boxes(
     clouds_rect: Sequence[np.ndarray],
     boxes: Boxes3D,
     types: Sequence[str],
-    fit: bool = True,
+    fit: bool | None = None,
     refine: bool = True,
     yaw_known: np.ndarray | None = None,
-) -> Boxes3D:
+) -> tuple[Boxes3D, np.ndarray]:
     """The last steps of a box, the same for `detect` and the labelling page's prefill: K boxes (rectified
     frame) and their frustums' points (K arrays (n_k, 4): rectified x, y, z metres + reflectance) ->
 
-    1. with `fit`, the boxes of vehicles (`types`, class names or KITTI types, in `frustum.boxfit.FIT_TYPES`
-       through `kitti.classes.RESULT_TYPE_OF`) fitted to their points (`frustum.boxfit.fit_boxes`); a box
-       whose yaw is not known (`yaw_known` False) is searched over +-90 degrees from its yaw;
+    1. with `fit` (None: unless the refinement below runs, which reads the points itself and measured
+       better on boxes not fitted first), the boxes of vehicles (`types`, class names or KITTI types, in
+       `frustum.boxfit.FIT_TYPES` through `kitti.classes.RESULT_TYPE_OF`) fitted to their points
+       (`frustum.boxfit.fit_boxes`); a box whose yaw is not known (`yaw_known` False) is searched over
+       +-90 degrees from its yaw;
     2. with `refine` and a stage that carries a box refinement, every box whose class the stage can name
        corrected from the points around it (`detector.refine.refine_boxes`).
-    """
+
+    Returns (the boxes, quality (K,): the refinement's expected 3D IoU of each box, NaN where it did not
+    run)."""
     import dataclasses as dc
 
     from detector.refine import refine_boxes
@@ -266,6 +270,9 @@ def finish_boxes(
     from kitti.classes import RESULT_TYPE_OF
 
     k = len(boxes)
+    refine = refine and stage is not None and stage.refiner is not None
+    if fit is None:
+        fit = not refine
     loc, hwl, ry = boxes.location.copy(), boxes.hwl.copy(), boxes.rotation_y.copy()
     known = np.ones(k, bool) if yaw_known is None else np.asarray(yaw_known, dtype=bool)
     if fit and k:
@@ -278,12 +285,14 @@ def finish_boxes(
             if len(rows):
                 fitted = fit_boxes([clouds_rect[i] for i in rows], boxes[rows], c)
                 loc[rows], ry[rows] = fitted.location, fitted.rotation_y
-    out = Boxes3D(loc, hwl, ry)
-    if refine and stage is not None and stage.refiner is not None and k:
+    out, quality = Boxes3D(loc, hwl, ry), np.full(k, np.nan)
+    if refine and stage is not None and stage.refiner is not None and k:  # (the checks again: for mypy)
         own = stage.class_index(list(types))
         own[~known & (own >= 0)] = -1  # no yaw to start from: the refinement reads the box's own frame
-        out = refine_boxes(stage.refiner, list(clouds_rect), out, own, rounds=stage.refiner.cfg.rounds)
-    return out
+        out, quality = refine_boxes(
+            stage.refiner, list(clouds_rect), out, own, rounds=stage.refiner.cfg.rounds
+        )
+    return out, quality
 
 
 def box_spread(mc_box3d: np.ndarray) -> dict[str, np.ndarray]:

@@ -492,9 +492,10 @@ def configure_detect(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fit-to-points",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=None,
         help="then fit each vehicle's box to its frustum's points (the labelling page's fit: yaw by L-shape "
-        "closeness, the visible edges on the points; frustum.boxfit; default on, --no-fit-to-points off)",
+        "closeness, the visible edges on the points; frustum.boxfit; default: on unless the box stage "
+        "carries a refinement that runs, which reads the points itself and does better on unfitted boxes)",
     )
     parser.add_argument(
         "--refine",
@@ -578,7 +579,8 @@ def run_detect(args: argparse.Namespace) -> int:
         split=args.split,
         mc_samples=args.mc_samples,
         box_stage=None if detector.box_stage is None else str(shipped_checkpoint(args.box_stage)),
-        fit_to_points=args.fit_to_points,
+        fit_to_points=detector.fit_to_points,
+        refine=detector.refine and detector.box_stage is not None and detector.box_stage.refiner is not None,
         heading=args.heading,
     )
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")

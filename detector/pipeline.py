@@ -193,7 +193,8 @@ class FrameDetections:
     an ensemble); label (K,) int64 argmax class index; wlhd (K,4) float64 metres: the predicted width,
     length, height and distance from the velodyne origin (negative predictions clamped to 0); location
     (K,3) float64: the bottom centre in the rectified camera frame; score (K,) float64: class probability
-    times proposal score; n_points (K,) int: LiDAR points in the unpadded frustum; written (K,) bool: the
+    times proposal score (times the box refinement's expected IoU where it ran);
+    n_points (K,) int: LiDAR points in the unpadded frustum; written (K,) bool: the
     rows that become result lines (a non-empty, non-degenerate frustum and not Background); scale (4,)
     float64: the checkpoint's normalisers of t (metres). With MC-dropout, mc_probs (K,C,S) and mc_boxes
     (K,4,S) (normalised t) hold the stochastic passes. alpha, rotation_y (K,) float64 radians: the
@@ -276,13 +277,14 @@ class Detector:
         nms_space: str = NMS_SPACE,
         mc_seed: int = 0,
         box_stage: str | Path | None = None,
-        fit_to_points: bool = False,
+        fit_to_points: bool | None = False,
         heading_from: str = "box",
         refine: bool = True,
     ) -> Detector:
         """Load the checkpoint(s) `paths` (several = an ensemble) and the box stage file `box_stage` (None:
-        none); the frustum configuration is the checkpoint's. ValueError when the members disagree or the
-        frustum size is not the network's."""
+        none); the frustum configuration is the checkpoint's. fit_to_points None: fit unless the box stage
+        carries a refinement that runs (`refine`; `detector.box_stage.finish_boxes`). ValueError when the
+        members disagree or the frustum size is not the network's."""
         from core.config import from_dict
         from frustum.config import FrustumConfig
 
@@ -303,6 +305,10 @@ class Detector:
             raise ValueError(
                 f"{paths[0]}: frustum size {fcfg.size} differs from the network's {models[0].cfg.size}"
             )
+        stage = None if box_stage is None else _load_stage(box_stage)
+        fit = fit_to_points
+        if fit is None:
+            fit = not (refine and stage is not None and stage.refiner is not None)
         return cls(
             models,
             meta,
@@ -313,8 +319,8 @@ class Detector:
             mc_seed=mc_seed,
             nms_iou=nms_iou,
             nms_space=nms_space,
-            box_stage=None if box_stage is None else _load_stage(box_stage),
-            fit_to_points=fit_to_points,
+            box_stage=stage,
+            fit_to_points=fit,
             heading_from=heading_from,
             refine=refine,
         )
@@ -383,10 +389,12 @@ class Detector:
         stage = self.box_stage
         refine = self.refine and stage is not None and stage.refiner is not None
         if (self.fit_to_points or refine) and len(idx):
-            wlhd, loc, alpha, ry = _finish_rows(
+            wlhd, loc, alpha, ry, quality = _finish_rows(
                 frame.calib, info, idx, [self.class_names[c] for c in cls[idx]], stage,
                 self.fit_to_points, refine, wlhd, loc, alpha, ry,
             )  # fmt: skip
+            # the refinement's expected IoU ranks a box likely to be off below one likely to be right
+            score[idx] *= np.where(np.isfinite(quality), quality, 1.0)
         keep = suppress_duplicates(
             score[idx], xyxy[idx], wlhd[idx][:, [2, 0, 1]], loc[idx], ry[idx], self.nms_iou, self.nms_space
         )
@@ -461,10 +469,11 @@ def _finish_rows(
     loc: np.ndarray,
     alpha: np.ndarray,
     ry: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(wlhd, location, alpha, rotation_y) with the rows `idx` (their classes `types`) finished from their
-    frustums' points (`detector.box_stage.finish_boxes`: the vehicles' fit, then the refinement); a row
-    without a heading (-10) is fitted from yaw 0 with a search over +-90 degrees."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(wlhd, location, alpha, rotation_y, quality (len(idx),)) with the rows `idx` (their classes `types`)
+    finished from their frustums' points (`detector.box_stage.finish_boxes`: the vehicles' fit, then the
+    refinement, whose expected IoU is `quality`, NaN where it did not run); a row without a heading (-10)
+    is fitted from yaw 0 with a search over +-90 degrees."""
     from detector.box_stage import finish_boxes
     from kitti.boxes3d import Boxes3D
 
@@ -476,12 +485,12 @@ def _finish_rows(
         clouds.append(np.concatenate([calib.velo_to_rect(p[:, :3]), p[:, 3:4]], axis=1))
     known = ry[idx] != NO_ORIENTATION
     start = Boxes3D(loc[idx], wlhd[idx][:, [2, 0, 1]], np.where(known, ry[idx], 0.0))
-    boxes = finish_boxes(stage, clouds, start, types, fit=fit, refine=refine, yaw_known=known)
+    boxes, quality = finish_boxes(stage, clouds, start, types, fit=fit, refine=refine, yaw_known=known)
     loc[idx] = boxes.location
     ry[idx] = boxes.rotation_y
     wlhd[idx] = boxes.wlhd(calib)
     alpha[idx] = boxes.alpha()
-    return wlhd, loc, alpha, ry
+    return wlhd, loc, alpha, ry, quality
 
 
 def _no_detections(

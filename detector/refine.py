@@ -13,7 +13,10 @@ them. `RefineNet` does that for one box:
   sizes and its reflectance; the class as one-hot, the first box's log size, and where the camera lies in
   the box's frame (the faces the sensor sees: its direction in the ground plane and its distance / 40 m);
 - **output**: the centroid's offset (metres, box frame), the log ratio of the size to the first box's, a
-  yaw residual (radians, within +-pi/2) and a flip logit (the box faces the other way: the yaw turned by pi).
+  yaw residual (radians, within +-pi/2), a flip logit (the box faces the other way: the yaw turned by pi)
+  and the refined box's expected 3D IoU with the object (its *quality*: `detect` multiplies a detection's
+  score by it, so that boxes likely to be off rank below those likely to be right, as IoU-aware detectors
+  score their boxes).
 
 `refine_boxes` applies it to boxes in the rectified camera frame (`kitti.boxes3d.Boxes3D`); a box with no
 point in its region is left as it is. Training (`detector.refine_train`) draws the first boxes around the
@@ -73,8 +76,9 @@ class RefineConfig:
 
 class RefineNet(nn.Module):
     """Point network on (B, P, 7) box-frame points with a (B, P) validity mask, and a head on the pooled
-    features with (B, C) one-hot and (B, 6) context (module doc) -> ``centre`` (B, 3) metres, ``size``
-    (B, 3) log ratios, ``yaw`` (B,) radians, ``flip`` (B,) logits."""
+    features with (B, C) one-hot and (B, context) context (module doc) -> ``centre`` (B, 3) metres, ``size``
+    (B, 3) log ratios, ``yaw`` (B,) radians, ``flip`` (B,) logits, ``quality`` (B,) logits of the refined
+    box's 3D IoU with the object."""
 
     def __init__(self, cfg: RefineConfig) -> None:
         super().__init__()
@@ -85,7 +89,7 @@ class RefineNet(nn.Module):
         self.point_norms = nn.ModuleList(nn.BatchNorm1d(b) for b in dims[1:])
         head = [256 * w + cfg.num_classes + cfg.context_features, 256, 128]
         self.head = nn.ModuleList(nn.Linear(a, b) for a, b in zip(head[:-1], head[1:]))
-        self.out = nn.Linear(128, 8)
+        self.out = nn.Linear(128, 9)
 
     def forward(
         self, points: torch.Tensor, valid: torch.Tensor, onehot: torch.Tensor, context: torch.Tensor
@@ -106,6 +110,7 @@ class RefineNet(nn.Module):
             "size": o[:, 3:6].clamp(-1.0, 1.0),
             "yaw": (math.pi / 2) * torch.tanh(o[:, 6]),
             "flip": o[:, 7],
+            "quality": o[:, 8],
         }
 
 
@@ -218,16 +223,19 @@ def refine_boxes(
     rounds: int = 1,
     flip: bool = True,
     batch_size: int = 256,
-) -> Boxes3D:
+) -> tuple[Boxes3D, np.ndarray]:
     """K first boxes (rectified camera frame) refined from their frustums' points (K arrays (n_k, 4+),
     rectified x, y, z metres + reflectance), `rounds` times; class_ids (K,) the one-hot input's class, -1:
-    the box is left as it is. `flip`: take the network's turns by pi (the first round only)."""
+    the box is left as it is. `flip`: take the network's turns by pi (the first round only). Returns (the
+    boxes, quality (K,): the last round's expected 3D IoU in [0, 1], NaN for a box left as it is or with
+    no point in its region)."""
     k = len(boxes)
+    quality = np.full(k, np.nan)
     centre, hwl, yaw = boxes.centers.copy(), boxes.hwl.copy(), boxes.rotation_y.copy()
     cls = np.asarray(class_ids, dtype=np.int64).reshape(-1)
     live = np.flatnonzero(cls >= 0)
     if k == 0 or not len(live):
-        return boxes
+        return boxes, quality
     was = net.training
     net.eval()
     try:
@@ -243,9 +251,11 @@ def refine_boxes(
                 centre[idx], hwl[idx], yaw[idx] = apply_outputs(
                     out, centre[idx], hwl[idx], yaw[idx], flip=flip and r == 0
                 )
+                q = torch.sigmoid(out["quality"]).numpy().astype(np.float64)
+                quality[idx] = np.where(valid.any(1), q, np.nan)
     finally:
         net.train(was)
-    return Boxes3D.from_centers(centre, hwl, yaw)
+    return Boxes3D.from_centers(centre, hwl, yaw), quality
 
 
 __all__ = [

@@ -67,7 +67,8 @@ class RefineTrainConfig:
     """epochs; batch_size; lr (Adam, cosine decay to 0); weight_decay; seed (weights, draws, mirroring);
     val_max: validation objects scored each epoch; threads: torch threads (0 = as set); mirror: mirror
     half of each batch left-right (not with a scene context, whose traffic would change sides); jitter:
-    the first boxes' draw; loss weights of the centre, size and yaw residuals, the flip and the corners."""
+    the first boxes' draw; loss weights of the centre, size and yaw residuals, the flip, the corners and
+    the quality (the refined box's 3D IoU with the label, as a soft label)."""
 
     epochs: int = 12
     batch_size: int = 64
@@ -83,6 +84,7 @@ class RefineTrainConfig:
     w_yaw: float = 5.0
     w_flip: float = 0.5
     w_corners: float = 5.0
+    w_quality: float = 1.0
 
 
 def _batch(
@@ -141,12 +143,16 @@ def refine_loss(
     gt_flip = box_corners(t["centre"], b["hwl"], b["gt_yaw"] + math.pi)
     dist = torch.minimum((pred - gt).norm(dim=2).mean(1), (pred - gt_flip).norm(dim=2).mean(1))
     terms["corners"] = F.huber_loss(dist, torch.zeros_like(dist), delta=1.0)
+    refined = apply_outputs(out, *b["first"])
+    iou = torch.from_numpy(_box_figures(*refined, b["label"])["iou3d"].astype(np.float32))
+    terms["quality"] = F.binary_cross_entropy_with_logits(out["quality"], iou)
     terms["total"] = (
         cfg.w_centre * terms["centre"]
         + cfg.w_size * terms["size"]
         + cfg.w_yaw * terms["yaw"]
         + cfg.w_flip * terms["flip"]
         + cfg.w_corners * terms["corners"]
+        + cfg.w_quality * terms["quality"]
     )
     return terms
 
@@ -175,12 +181,13 @@ def evaluate_refiner(
 ) -> dict[str, float]:
     """Validation figures on one fixed draw of first boxes (`seed`): the loss, and before / after the
     refinement the median centre error (m), the median largest relative size error, the median yaw error
-    (degrees) and the shares at 3D IoU >= 0.7 and BEV IoU >= 0.7; ``flip_accuracy``."""
+    (degrees) and the shares at 3D IoU >= 0.7 and BEV IoU >= 0.7; ``flip_accuracy``; ``quality_corr``:
+    the correlation of the predicted quality with the refined boxes' 3D IoU."""
     was = net.training
     net.eval()
     rng = np.random.default_rng(seed)
     rows: dict[str, list[np.ndarray]] = {}
-    loss, flips = 0.0, []
+    loss, flips, qual = 0.0, [], []
     try:
         for a in range(0, len(data), 256):
             idx = np.arange(a, min(a + 256, len(data)))
@@ -188,6 +195,7 @@ def evaluate_refiner(
             out = net(b["feats"], b["valid"], b["onehot"], b["context"])
             loss += float(refine_loss(out, b, cfg)["total"]) * len(idx)
             flips.append(((out["flip"] > 0).float() == b["target"]["flip"]).numpy())
+            qual.append(torch.sigmoid(out["quality"]).numpy())
             for tag, box in (("before", b["first"]), ("after", apply_outputs(out, *b["first"]))):
                 for k, v in _box_figures(*box, b["label"]).items():
                     rows.setdefault(f"{tag}_{k}", []).append(v)
@@ -202,6 +210,7 @@ def evaluate_refiner(
         res[f"{tag}_iou3d_0.7"] = float(np.mean(r[f"{tag}_iou3d"] >= 0.7))
         res[f"{tag}_bev_0.7"] = float(np.mean(r[f"{tag}_bev"] >= 0.7))
     res["flip_accuracy"] = float(np.mean(np.concatenate(flips)))
+    res["quality_corr"] = float(np.corrcoef(np.concatenate(qual), r["after_iou3d"])[0, 1])
     return res
 
 
@@ -250,7 +259,7 @@ def _epoch_line(row: dict[str, Any]) -> str:
             f"{row['val_after_centre_median_m']:.3f} m, size {100 * row['val_before_size_median_rel']:.1f}"
             f" -> {100 * row['val_after_size_median_rel']:.1f} %, 3D IoU >= 0.7 "
             f"{100 * row['val_before_iou3d_0.7']:.1f} -> {100 * row['val_after_iou3d_0.7']:.1f} %, "
-            f"flips right {100 * row['val_flip_accuracy']:.1f} %"
+            f"flips right {100 * row['val_flip_accuracy']:.1f} %, quality r {row['val_quality_corr']:.2f}"
         )
     parts.append(f"{row['seconds']:.0f} s")
     return ", ".join(parts)

@@ -56,7 +56,7 @@ def stage_prefill(
     if not np.isfinite(out).all():
         return None
     cloud = np.concatenate([calib.velo_to_rect(pts[:, :3]), pts[:, 3:4]], axis=1)
-    box = finish_boxes(
+    box, _ = finish_boxes(
         stage, [cloud], Boxes3D.from_centers(out[None, :3], out[None, 3:6], out[None, 6]), [class_name]
     )
     return rect_to_velo_box(box, calib)

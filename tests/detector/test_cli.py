@@ -475,3 +475,55 @@ def test_detect_with_a_box_stage_writes_its_boxes(kitti_sample, tiny_checkpoint,
     assert summary["box_stage"].endswith("box.pt")
     rec = json.loads((tmp_path / "stage" / "000003.json").read_text())["detections"]
     assert all(r["centre_std_m"] >= 0 for r in rec)
+
+
+def test_train_refine_then_detect_refines_by_default(kitti_sample, tiny_checkpoint, tmp_path, capsys):
+    """`frustal train-refine` adds a refinement to a box stage file (the stage's weights kept) and records
+    its command; `detect` with that stage refines each box and leaves the fit out by default (the summary
+    says both), and `--no-refine` gives the stage's boxes fitted as before."""
+    import torch
+    from box_support import objects  # on sys.path through conftest.py
+
+    from detector.box_stage import BoxStage, load_box_stage, save_box_stage
+    from detector.boxnet import BoxNet, BoxNetConfig
+    from frustum.store import write_store
+
+    torch.manual_seed(0)
+    classes = ("Small Vehicle", "Human", "Truck", "Tram", "Misc")
+    stage = tmp_path / "box.pt"
+    save_box_stage(stage, BoxStage(BoxNet(BoxNetConfig(num_classes=5, points=32)).eval(), classes))
+    st, _ = objects(np.random.default_rng(0), 40)
+    meta = {**st.meta, "class_names": list(classes)}
+    write_store(
+        tmp_path / "store", np.asarray(st.maps), np.asarray(st.targets), np.asarray(st.labels),
+        np.asarray(st.table), meta, points=np.asarray(st.points), point_offsets=np.asarray(st.point_offsets),
+        geometry=np.asarray(st.geometry),
+    )  # fmt: skip
+    out_stage = tmp_path / "refined.pt"
+    rc = main(
+        ["train-refine", str(stage), str(tmp_path / "store"), "--out", str(out_stage), "--epochs", "1",
+         "--points", "32", "--quiet"]
+    )  # fmt: skip
+    assert rc == 0 and "box refinement trained on 40 objects" in capsys.readouterr().out
+    refined = load_box_stage(out_stage)
+    assert refined.refiner is not None and refined.meta["refine"]["command"].startswith(
+        "frustal train-refine"
+    )
+    for k, v in load_box_stage(stage).net.state_dict().items():
+        assert torch.equal(v, refined.net.state_dict()[k])
+    outs = {}
+    for name, extra in (("refined", []), ("fitted", ["--no-refine"])):
+        rc = main(
+            ["detect", str(kitti_sample), "--proposals", "gt", "--checkpoint", "default", "--quiet",
+             "--box-stage", str(out_stage), "--out", str(tmp_path / name), *extra]
+        )  # fmt: skip
+        assert rc == 0
+        outs[name] = _read_all(tmp_path / name)[1]
+    s = json.loads((tmp_path / "refined" / "summary.json").read_text())
+    assert s["refine"] is True and s["fit_to_points"] is False
+    s = json.loads((tmp_path / "fitted" / "summary.json").read_text())
+    assert s["refine"] is False and s["fit_to_points"] is True
+    moved = [
+        not np.allclose(a.location, b.location) for a, b in zip(outs["refined"], outs["fitted"]) if len(a)
+    ]
+    assert any(moved)

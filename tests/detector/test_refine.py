@@ -124,10 +124,12 @@ def test_a_trained_refinement_corrects_hand_made_boxes():
     for i in range(len(test)):
         p = test.frustum_points(i).astype(np.float64)
         clouds.append(np.concatenate([p[:, :3] @ T[:, :3].T, p[:, 3:4]], axis=1))
-    out = refine_boxes(net, clouds, first, np.zeros(len(test), np.int64))
+    out, quality = refine_boxes(net, clouds, first, np.zeros(len(test), np.int64))
+    assert np.isfinite(quality).all() and ((quality >= 0) & (quality <= 1)).all()
     before = np.median(np.linalg.norm(first.centers - truth.centers, axis=1))
     after = np.median(np.linalg.norm(out.centers - truth.centers, axis=1))
     assert after < (2 / 3) * before, (before, after)
     # a class the refinement cannot name (-1) keeps its box
-    kept = refine_boxes(net, clouds, first, np.full(len(test), -1))
+    kept, quality = refine_boxes(net, clouds, first, np.full(len(test), -1))
     np.testing.assert_array_equal(kept.location, first.location)
+    assert np.isnan(quality).all()
