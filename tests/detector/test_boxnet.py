@@ -130,6 +130,15 @@ def test_the_shipped_box_stage_loads_and_names_its_recipe():
     assert not any(tok.startswith("/") for tok in cmd.split()), cmd
     best = stage.meta["history"]["epochs"][stage.meta["history"]["best_epoch"] - 1]
     assert 0 < best["val_centre_median_m"] < 0.3
+    # its refinement: the recipe's command, and it brought the validation boxes closer than it found them
+    assert stage.refiner is not None and stage.refiner.cfg.scene
+    cmd = stage.meta["refine"]["command"]
+    assert cmd.startswith("frustal train-refine box data/b32_train data/b32j_train --val data/b32_val"), cmd
+    assert not any(tok.startswith("/") for tok in cmd.split()), cmd
+    hist = stage.meta["refine"]["history"]
+    best = hist["epochs"][hist["best_epoch"] - 1]
+    assert best["val_after_centre_median_m"] < best["val_before_centre_median_m"]
+    assert best["val_after_iou3d_0.7"] > best["val_before_iou3d_0.7"]
 
 
 def test_point_layers_in_eval_mode_fold_the_normalisation_exactly():
