@@ -157,7 +157,11 @@ def refine_loss(
     return terms
 
 
-def _box_figures(centre, hwl, yaw, label) -> dict[str, np.ndarray]:
+def _box_figures(
+    centre: np.ndarray, hwl: np.ndarray, yaw: np.ndarray, label: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> dict[str, np.ndarray]:
+    """Per-box figures of boxes (centroid, h w l, yaw) against the labelled ones: centre error (m), largest
+    relative size error, |yaw error| (radians), 3D and BEV IoU."""
     from kitti.box_iou import pair_iou
 
     c, h, y = label
@@ -196,8 +200,9 @@ def evaluate_refiner(
             loss += float(refine_loss(out, b, cfg)["total"]) * len(idx)
             flips.append(((out["flip"] > 0).float() == b["target"]["flip"]).numpy())
             qual.append(torch.sigmoid(out["quality"]).numpy())
-            for tag, box in (("before", b["first"]), ("after", apply_outputs(out, *b["first"]))):
-                for k, v in _box_figures(*box, b["label"]).items():
+            first: tuple[np.ndarray, np.ndarray, np.ndarray] = b["first"]
+            for tag, (c, h, y) in (("before", first), ("after", apply_outputs(out, *first))):
+                for k, v in _box_figures(c, h, y, b["label"]).items():
                     rows.setdefault(f"{tag}_{k}", []).append(v)
     finally:
         net.train(was)
