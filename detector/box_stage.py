@@ -270,9 +270,9 @@ def finish_boxes(
     from kitti.classes import RESULT_TYPE_OF
 
     k = len(boxes)
-    refine = refine and stage is not None and stage.refiner is not None
+    refiner = stage.refiner if refine and stage is not None else None
     if fit is None:
-        fit = not refine
+        fit = refiner is None
     loc, hwl, ry = boxes.location.copy(), boxes.hwl.copy(), boxes.rotation_y.copy()
     known = np.ones(k, bool) if yaw_known is None else np.asarray(yaw_known, dtype=bool)
     if fit and k:
@@ -286,12 +286,10 @@ def finish_boxes(
                 fitted = fit_boxes([clouds_rect[i] for i in rows], boxes[rows], c)
                 loc[rows], ry[rows] = fitted.location, fitted.rotation_y
     out, quality = Boxes3D(loc, hwl, ry), np.full(k, np.nan)
-    if refine and stage is not None and stage.refiner is not None and k:  # (the checks again: for mypy)
+    if refiner is not None and stage is not None and k:
         own = stage.class_index(list(types))
         own[~known & (own >= 0)] = -1  # no yaw to start from: the refinement reads the box's own frame
-        out, quality = refine_boxes(
-            stage.refiner, list(clouds_rect), out, own, rounds=stage.refiner.cfg.rounds
-        )
+        out, quality = refine_boxes(refiner, list(clouds_rect), out, own, rounds=refiner.cfg.rounds)
     return out, quality
 
 

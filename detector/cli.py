@@ -580,7 +580,7 @@ def run_detect(args: argparse.Namespace) -> int:
         mc_samples=args.mc_samples,
         box_stage=None if detector.box_stage is None else str(shipped_checkpoint(args.box_stage)),
         fit_to_points=detector.fit_to_points,
-        refine=detector.refine and detector.box_stage is not None and detector.box_stage.refiner is not None,
+        refine=detector.refines,
         heading=args.heading,
     )
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")

@@ -305,11 +305,7 @@ class Detector:
             raise ValueError(
                 f"{paths[0]}: frustum size {fcfg.size} differs from the network's {models[0].cfg.size}"
             )
-        stage = None if box_stage is None else _load_stage(box_stage)
-        fit = fit_to_points
-        if fit is None:
-            fit = not (refine and stage is not None and stage.refiner is not None)
-        return cls(
+        det = cls(
             models,
             meta,
             fcfg,
@@ -319,11 +315,19 @@ class Detector:
             mc_seed=mc_seed,
             nms_iou=nms_iou,
             nms_space=nms_space,
-            box_stage=stage,
-            fit_to_points=fit,
+            box_stage=None if box_stage is None else _load_stage(box_stage),
+            fit_to_points=bool(fit_to_points),
             heading_from=heading_from,
             refine=refine,
         )
+        if fit_to_points is None:
+            det.fit_to_points = not det.refines
+        return det
+
+    @property
+    def refines(self) -> bool:
+        """Whether `detect` runs the box stage's refinement (asked for, and the stage carries one)."""
+        return self.refine and self.box_stage is not None and self.box_stage.refiner is not None
 
     @property
     def class_names(self) -> tuple[str, ...]:
@@ -386,12 +390,10 @@ class Detector:
             net_alpha = res.get("alpha") if self.heading_from == "network" else None
             wlhd, loc, alpha, ry = _with_box_stage(box3d, frame.calib, wlhd, loc, alpha, ry, net_alpha)
         idx = np.flatnonzero(written)
-        stage = self.box_stage
-        refine = self.refine and stage is not None and stage.refiner is not None
-        if (self.fit_to_points or refine) and len(idx):
+        if (self.fit_to_points or self.refines) and len(idx):
             wlhd, loc, alpha, ry, quality = _finish_rows(
-                frame.calib, info, idx, [self.class_names[c] for c in cls[idx]], stage,
-                self.fit_to_points, refine, wlhd, loc, alpha, ry,
+                frame.calib, info, idx, [self.class_names[c] for c in cls[idx]], self.box_stage,
+                self.fit_to_points, self.refines, wlhd, loc, alpha, ry,
             )  # fmt: skip
             # the refinement's expected IoU ranks a box likely to be off below one likely to be right
             score[idx] *= np.where(np.isfinite(quality), quality, 1.0)
